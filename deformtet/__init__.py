@@ -3,8 +3,13 @@
 An implementation of Lagae and Dutre, "Accelerating Ray Tracing using Constrained
 Tetrahedralizations" (EGSR 2008), as a deforming-geometry animation pipeline.
 """
-from .tetmesh import FACE_VERTS, TetMesh, TetMeshError
-
 __version__ = "0.1.0"
 
-__all__ = ["FACE_VERTS", "TetMesh", "TetMeshError", "__version__"]
+from .build import (BackendCrash, BackendError, default_domain, has_tetgen,  # noqa: E402
+                    tetrahedralize)
+from .surfaces import InputError, data_path, load_surface  # noqa: E402
+from .tetmesh import FACE_VERTS, TetMesh, TetMeshError  # noqa: E402
+
+__all__ = ["FACE_VERTS", "BackendCrash", "BackendError", "InputError", "TetMesh",
+           "TetMeshError", "__version__", "data_path", "default_domain", "has_tetgen",
+           "load_surface", "tetrahedralize"]
