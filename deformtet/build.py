@@ -330,11 +330,16 @@ def _build_ftetwild(surfaces, domain, options, isolate, progress):
         raise BackendError("ftetwild returned no tets; try a smaller epsilon or edge length")
     centroids = points[tets].mean(axis=1)
     labels = _region_labels(surfaces, centroids)
+    from ._manifold import make_manifold
+
+    labels, relabelled = make_manifold(points, tets, labels)
     mesh = TetMesh.from_tets(points, tets, labels)
     from .metrics import surface_error
 
     err = surface_error(mesh, surfaces)
-    return mesh, {"pytetwild_kwargs": kw, "surface_error": err}
+    return mesh, {"pytetwild_kwargs": kw, "surface_error": err,
+                  "n_relabelled_for_manifold": int(len(relabelled)),
+                  "relabelled_for_manifold": relabelled[:10000].tolist()}
 
 
 # --------------------------------------------------------------------------- cache

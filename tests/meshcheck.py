@@ -82,6 +82,9 @@ def check_labels(mesh, surfaces, n_sample=3000, seed=0, min_agree=1.0):
     expect = np.zeros(len(idx), dtype=int)
     for s, surf in enumerate(surfaces):
         expect[inside(surf.vertices, surf.faces, cen)] = s + 1
-    agree = (expect == mesh.labels[idx]).mean()
+    # tets relabelled to fill a pinch of the winding-number surface are recorded by the builder
+    skip = np.isin(idx, mesh.stats.get("relabelled_for_manifold", []))
+    assert skip.mean() < 0.01, "more than 1% of tets relabelled to make the surface manifold"
+    agree = (expect == mesh.labels[idx])[~skip].mean()
     assert agree >= min_agree, f"labels agree with ray casting on only {agree:.4%} of tets"
     return agree
