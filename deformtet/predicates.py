@@ -99,11 +99,12 @@ def _orient_filter_one(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
             return det, 1
         if -det > bound:
             return det, -1
-    # exactly zero when each of the three terms has an exactly zero factor
+    # exactly zero when each of the three terms has an exactly zero factor (and no coordinate
+    # is NaN or inf: then the float determinant is exactly 0 too, and NaN otherwise)
     z1 = adz == 0.0 or ((bdx == 0.0 or cdy == 0.0) and (cdx == 0.0 or bdy == 0.0))
     z2 = bdz == 0.0 or ((cdx == 0.0 or ady == 0.0) and (adx == 0.0 or cdy == 0.0))
     z3 = cdz == 0.0 or ((adx == 0.0 or bdy == 0.0) and (bdx == 0.0 or ady == 0.0))
-    if z1 and z2 and z3:
+    if z1 and z2 and z3 and det == 0.0:
         return det, SIGN_ZERO_CERTIFIED
     return det, SIGN_UNKNOWN
 

@@ -1,0 +1,920 @@
+"""Per-frame validation of a deformed tetrahedralization, and the policy on inversion.
+
+The topology of the mesh never changes and the domain boundary is fixed, so a frame is a valid
+tetrahedralization exactly when every tet is still positively oriented; then the deformed surface
+cannot intersect itself and the walk is sound. :func:`validate` decides every orientation exactly
+(see :mod:`deformtet.predicates`) and measures the quality that is left. :func:`advance_frame`
+(or :class:`InversionPolicy`) wraps one advection step of the animation with that check and
+decides what happens when tets invert: stop with a clear error, retry with smaller steps, or
+rebuild the mesh. A mesh it returns has always been validated: nothing is rendered from an
+invalid mesh.
+
+:func:`first_zero_volume_time` checks the interval between two frames when vertices move on
+straight lines: the signed volume of a tet is then a cubic in the interpolation parameter.
+"""
+from __future__ import annotations
+
+import math
+import time
+import weakref
+from dataclasses import dataclass, field as dc_field
+from typing import Callable
+
+import numba as nb
+import numpy as np
+
+from .predicates import (
+    SIGN_UNKNOWN,
+    SIGN_ZERO_CERTIFIED,
+    _n_chunks,
+    _orient_filter_one,
+    _orient_filter_tets_parallel,
+    _resolve_unknown,
+)
+
+__all__ = [
+    "ValidationReport",
+    "Validator",
+    "validate",
+    "InvalidFrameError",
+    "InvertedMeshError",
+    "InversionPolicy",
+    "FrameStep",
+    "advance_frame",
+    "first_zero_volume_time",
+    "POLICIES",
+]
+
+#: The inversion policies :class:`InversionPolicy` accepts.
+POLICIES = ("stop", "substep", "rebuild")
+
+_SQRT2 = math.sqrt(2.0)
+
+
+# ============================================================================ validation kernel
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _validate_kernel(points, tets, rest_det, signs, n_chunks, counts, mins):
+    """Filtered orientation plus quality of every tet, over chunks written disjointly.
+
+    signs[i]: +1 / -1 certified, 2 certified zero, 0 uncertain.
+    counts[c] = (#uncertain, #certified negative, #certified zero) of chunk c.
+    mins[c] = (min volume ratio, min scaled Jacobian) of chunk c, from float64 determinants.
+    """
+    m = tets.shape[0]
+    size = (m + n_chunks - 1) // n_chunks
+    for ch in nb.prange(n_chunks):
+        lo = ch * size
+        hi = min(m, lo + size)
+        n_unk = 0
+        n_neg = 0
+        n_zero = 0
+        min_ratio = np.inf
+        min_sj = np.inf
+        for i in range(lo, hi):
+            ia = tets[i, 0]
+            ib = tets[i, 1]
+            ic = tets[i, 2]
+            idd = tets[i, 3]
+            ax = points[ia, 0]
+            ay = points[ia, 1]
+            az = points[ia, 2]
+            bx = points[ib, 0]
+            by = points[ib, 1]
+            bz = points[ib, 2]
+            cx = points[ic, 0]
+            cy = points[ic, 1]
+            cz = points[ic, 2]
+            dx = points[idd, 0]
+            dy = points[idd, 1]
+            dz = points[idd, 2]
+            det, s = _orient_filter_one(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz)
+            signs[i] = s
+            if s == 0:
+                n_unk += 1
+            elif s == -1:
+                n_neg += 1
+            elif s == 2:
+                n_zero += 1
+            r = rest_det[i]
+            if r > 0.0:
+                ratio = det / r
+                if ratio < min_ratio:
+                    min_ratio = ratio
+            # scaled Jacobian: det / max over corners of the product of the 3 edge lengths
+            # there, times sqrt(2) so that the regular tet scores 1
+            l1 = (bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2
+            l2 = (cx - ax) ** 2 + (cy - ay) ** 2 + (cz - az) ** 2
+            l3 = (dx - ax) ** 2 + (dy - ay) ** 2 + (dz - az) ** 2
+            l4 = (cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2
+            l5 = (dx - bx) ** 2 + (dy - by) ** 2 + (dz - bz) ** 2
+            l6 = (dx - cx) ** 2 + (dy - cy) ** 2 + (dz - cz) ** 2
+            lm = max(max(l1 * l2 * l3, l1 * l4 * l5), max(l2 * l4 * l6, l3 * l5 * l6))
+            sj = _SQRT2 * det / math.sqrt(lm) if lm > 0.0 else 0.0
+            if sj < min_sj:
+                min_sj = sj
+        counts[ch, 0] = n_unk
+        counts[ch, 1] = n_neg
+        counts[ch, 2] = n_zero
+        mins[ch, 0] = min_ratio
+        mins[ch, 1] = min_sj
+
+
+@nb.njit(cache=True, nogil=True)
+def _fingerprint(points):
+    """Cheap order-sensitive checksum of a point array (detects in-place edits)."""
+    s = 0.0
+    n = points.shape[0]
+    for i in range(n):
+        w = 1.0 + (i % 1021) * 0.0009765625
+        s += w * (points[i, 0] + 1.7 * points[i, 1] + 2.3 * points[i, 2])
+    return s
+
+
+# ============================================================================ report
+@dataclass(frozen=True)
+class ValidationReport:
+    """Result of validating one frame.
+
+    Attributes
+    ----------
+    ok : bool
+        Every tet is positively oriented (decided exactly).
+    n_tets : int
+    n_inverted : int
+        Tets with negative orientation.
+    n_degenerate : int
+        Tets with exactly zero volume (flat): not inverted, but not valid either.
+    inverted : (n_inverted,) int64
+        Their indices, ascending.
+    degenerate : (n_degenerate,) int64
+        Their indices, ascending.
+    min_volume_ratio : float
+        Minimum over tets of volume / rest volume (rest = ``mesh.rest_points``), from float64
+        volumes; forced to <= 0 when the frame is not ok, so it never contradicts ``ok``.
+        A divergence-free deformation keeps it near 1 until tets start to collapse.
+    min_scaled_jacobian : float
+        Minimum over tets of the scaled Jacobian (6 V / max over corners of the product of the
+        three edge lengths there, times sqrt 2): 1 for a regular tet, 0 flat, < 0 inverted.
+    n_fallback : int
+        Tets the floating-point filter could not certify (decided by the exact stages).
+    n_bigint : int
+        Of those, how many needed Python integers (coordinates outside [2^-200, 2^200]).
+    seconds : float
+        Wall time of the validation.
+    bad_bounds : (2, 3) float64 or None
+        Bounding box (min, max corner) of the vertices of the inverted and degenerate tets.
+    bad_centroid : (3,) float64 or None
+        Mean of their centroids.
+    """
+
+    ok: bool
+    n_tets: int
+    n_inverted: int
+    n_degenerate: int
+    inverted: np.ndarray
+    degenerate: np.ndarray
+    min_volume_ratio: float
+    min_scaled_jacobian: float
+    n_fallback: int
+    n_bigint: int
+    seconds: float
+    bad_bounds: np.ndarray | None = None
+    bad_centroid: np.ndarray | None = None
+
+    @property
+    def bad(self) -> np.ndarray:
+        """(k,) int64: inverted and degenerate tets, ascending."""
+        return np.union1d(self.inverted, self.degenerate)
+
+    @property
+    def certified_fraction(self) -> float:
+        """Fraction of tets the floating-point filter decided on its own."""
+        return 1.0 - self.n_fallback / self.n_tets if self.n_tets else 1.0
+
+    def where(self) -> str:
+        """Where the offending tets are, as text ('' when ok)."""
+        if self.ok or self.bad_bounds is None:
+            return ""
+        lo, hi = self.bad_bounds
+        return (f"inside the box {_fmt3(lo)} - {_fmt3(hi)} around {_fmt3(self.bad_centroid)}")
+
+    def summary(self) -> str:
+        """One line for logs."""
+        state = "ok" if self.ok else "INVALID"
+        s = (f"{state}: {self.n_inverted} inverted, {self.n_degenerate} degenerate of "
+             f"{self.n_tets} tets; min volume ratio {self.min_volume_ratio:.3g}, min scaled "
+             f"Jacobian {self.min_scaled_jacobian:.3g}; {self.n_fallback} exact fallbacks; "
+             f"{self.seconds * 1e3:.2f} ms")
+        if not self.ok:
+            s += "; " + self.where()
+        return s
+
+    def to_dict(self) -> dict:
+        """JSON-friendly summary (offending indices truncated to the first 100)."""
+        return {
+            "ok": self.ok, "n_tets": self.n_tets, "n_inverted": self.n_inverted,
+            "n_degenerate": self.n_degenerate,
+            "inverted": self.inverted[:100].tolist(), "degenerate": self.degenerate[:100].tolist(),
+            "min_volume_ratio": self.min_volume_ratio,
+            "min_scaled_jacobian": self.min_scaled_jacobian, "n_fallback": self.n_fallback,
+            "n_bigint": self.n_bigint, "seconds": self.seconds,
+            "bad_bounds": None if self.bad_bounds is None else self.bad_bounds.tolist(),
+            "bad_centroid": None if self.bad_centroid is None else self.bad_centroid.tolist(),
+        }
+
+
+def _fmt3(v) -> str:
+    return "(" + ", ".join(f"{x:.4g}" for x in v) + ")"
+
+
+# ============================================================================ validator
+def _check_points(points, n: int) -> np.ndarray:
+    points = np.asarray(points)
+    if points.shape != (n, 3):
+        raise ValueError(f"points must have shape ({n}, 3) like the mesh, got {points.shape}")
+    if points.dtype != np.float64:
+        raise ValueError(f"points must be float64 (exact orientation is defined on the float64 "
+                         f"coordinates), got {points.dtype}; convert with .astype(np.float64)")
+    return np.ascontiguousarray(points)
+
+
+class Validator:
+    """Validates frames of one mesh topology; holds the rest volumes.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Topology (``tets``) and rest positions (``rest_points``).
+
+    Examples
+    --------
+    >>> check = Validator(mesh)            # doctest: +SKIP
+    >>> report = check(deformed_points)    # doctest: +SKIP
+    """
+
+    def __init__(self, mesh):
+        tets = np.asarray(mesh.tets)
+        if tets.ndim != 2 or tets.shape[1] != 4 or len(tets) == 0:
+            raise ValueError(f"mesh.tets must have shape (m, 4) with m > 0, got {tets.shape}")
+        self.tets = np.ascontiguousarray(tets)
+        self.n_points = len(mesh.rest_points)
+        rest = _check_points(mesh.rest_points, self.n_points)
+        if not np.isfinite(rest).all():
+            raise ValueError("mesh.rest_points contain NaN or inf; rebuild the mesh")
+        m = len(self.tets)
+        n_chunks = _n_chunks(m)
+        self.rest_det = np.empty(m, dtype=np.float64)
+        signs = np.empty(m, dtype=np.int8)
+        _orient_filter_tets_parallel(rest, self.tets, self.rest_det, signs, n_chunks,
+                                     np.zeros((n_chunks, 3), dtype=np.int64))
+        self._rest_fingerprint = _fingerprint(rest)
+
+    def __call__(self, points) -> ValidationReport:
+        """Validate the tets over ``points``.
+
+        Parameters
+        ----------
+        points : (n, 3) float64
+
+        Returns
+        -------
+        ValidationReport
+
+        Raises
+        ------
+        ValueError
+            Wrong shape or dtype, or a tet the filter cannot decide has a NaN or infinite
+            coordinate.
+        """
+        t_start = time.perf_counter()
+        points = _check_points(points, self.n_points)
+        tets = self.tets
+        m = len(tets)
+        n_chunks = _n_chunks(m)
+        counts = np.zeros((n_chunks, 3), dtype=np.int64)
+        mins = np.empty((n_chunks, 2), dtype=np.float64)
+        signs = np.empty(m, dtype=np.int8)
+        _validate_kernel(points, tets, self.rest_det, signs, n_chunks, counts, mins)
+        n_unknown, n_neg, n_zero = (int(x) for x in counts.sum(axis=0))
+        n_big = 0
+        if n_unknown:
+            unknown = np.flatnonzero(signs == SIGN_UNKNOWN)
+            try:
+                n_big = _resolve_unknown(points, tets, signs, unknown)
+            except ValueError:
+                bad_v = np.flatnonzero(~np.isfinite(points).all(axis=1))
+                raise ValueError(
+                    f"{len(bad_v)} vertices have NaN or infinite coordinates (first: "
+                    f"{bad_v[:5].tolist()}); the deformation blew up: lower the time step or "
+                    "the field strength") from None
+        if n_unknown or n_neg:
+            inverted = np.flatnonzero(signs == -1)
+        else:
+            inverted = np.empty(0, dtype=np.int64)
+        if n_unknown or n_zero:
+            degenerate = np.flatnonzero((signs == 0) | (signs == SIGN_ZERO_CERTIFIED))
+        else:
+            degenerate = np.empty(0, dtype=np.int64)
+        ok = len(inverted) == 0 and len(degenerate) == 0
+        min_ratio = float(mins[:, 0].min())
+        min_sj = float(mins[:, 1].min())
+        bad_bounds = bad_centroid = None
+        if not ok:
+            min_ratio = min(min_ratio, 0.0)
+            min_sj = min(min_sj, 0.0)
+            bad = np.union1d(inverted, degenerate)
+            corners = points[tets[bad]]  # (k, 4, 3)
+            bad_bounds = np.stack([corners.min(axis=(0, 1)), corners.max(axis=(0, 1))])
+            bad_centroid = corners.mean(axis=1).mean(axis=0)
+        return ValidationReport(
+            ok=ok, n_tets=m, n_inverted=len(inverted), n_degenerate=len(degenerate),
+            inverted=inverted.astype(np.int64), degenerate=degenerate.astype(np.int64),
+            min_volume_ratio=min_ratio, min_scaled_jacobian=min_sj, n_fallback=n_unknown,
+            n_bigint=n_big, seconds=time.perf_counter() - t_start, bad_bounds=bad_bounds,
+            bad_centroid=bad_centroid)
+
+
+# one cached Validator per (tets, rest_points) pair, dropped when either array dies
+_CACHE: dict = {}
+
+
+def _validator_for(mesh) -> Validator:
+    key = (id(mesh.tets), id(mesh.rest_points))
+    hit = _CACHE.get(key)
+    if hit is not None:
+        tets_ref, rest_ref, val = hit
+        if (tets_ref() is mesh.tets and rest_ref() is mesh.rest_points and
+                _fingerprint(mesh.rest_points) == val._rest_fingerprint):
+            return val
+    val = Validator(mesh)
+    try:
+        _CACHE[key] = (weakref.ref(mesh.tets), weakref.ref(mesh.rest_points), val)
+    except TypeError:  # not weak-referenceable: do not cache
+        return val
+    for k in [k for k, (t, r, _) in _CACHE.items() if t() is None or r() is None]:
+        del _CACHE[k]
+    return val
+
+
+def validate(mesh, points=None) -> ValidationReport:
+    """Decide exactly whether every tet of ``mesh`` is positively oriented at ``points``.
+
+    A numba floating-point filter (Shewchuk's error bound) decides almost every tet; the rest go
+    to exact expansion or integer arithmetic (:mod:`deformtet.predicates`). Quality measures are
+    computed in the same pass. The rest volumes are computed once per mesh topology and cached.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    points : (n, 3) float64, optional
+        Deformed positions; default ``mesh.points``.
+
+    Returns
+    -------
+    ValidationReport
+    """
+    val = _validator_for(mesh)
+    return val(mesh.points if points is None else points)
+
+
+# ============================================================================ errors
+class InvalidFrameError(RuntimeError):
+    """A frame that must not be rendered (inverted tets, or a deformation that blew up)."""
+
+    def __init__(self, message, *, frame=None, time=None, t0=None, field=None):
+        super().__init__(message)
+        self.frame = frame
+        self.time = time
+        self.t0 = t0
+        self.field = field
+
+
+class InvertedMeshError(InvalidFrameError):
+    """Tets inverted (or collapsed) during a frame's advection.
+
+    Attributes
+    ----------
+    frame, time, t0, field
+        Which frame, its time, the previous (valid) time, and the field's name.
+    report : ValidationReport
+        The failed validation (offending tets, their bounding box and centroid).
+    cause : str
+        ``"deformation"`` (policy stop), ``"resolution"`` (the same tets invert with smaller
+        steps), ``"integration"`` (the offending tets change with the step size) or
+        ``"rebuild"`` (a freshly rebuilt mesh inverts too).
+    n_substeps : int
+        Substeps of the last attempt.
+    first_zero_time : float
+        Earliest time in [t0, time] at which an offending tet reaches zero volume, assuming its
+        vertices move on straight lines between the two frames (inf if not found).
+    """
+
+    def __init__(self, message, *, report, cause, n_substeps, first_zero_time=math.inf,
+                 **kw):
+        super().__init__(message, **kw)
+        self.report = report
+        self.cause = cause
+        self.n_substeps = n_substeps
+        self.first_zero_time = first_zero_time
+
+
+# ============================================================================ policy
+@dataclass
+class FrameStep:
+    """What :func:`advance_frame` returns: a mesh that is valid at ``t1``.
+
+    Attributes
+    ----------
+    mesh : TetMesh
+        The mesh to render at ``t1`` (validated). A new topology when ``rebuilt``.
+    report : ValidationReport
+        Its validation.
+    frame : int or None
+    t0, t1 : float
+    n_substeps : int
+        Substeps of the advection that succeeded.
+    n_retries : int
+        Advections retried with more substeps during this frame.
+    rebuilt : bool
+        The mesh was rebuilt during this frame.
+    advect_seconds, validate_seconds, rebuild_seconds : float
+        Wall time spent in this frame (all attempts).
+    notes : list of str
+        What the policy did, for logs.
+    """
+
+    mesh: object
+    report: ValidationReport
+    frame: int | None
+    t0: float
+    t1: float
+    n_substeps: int
+    n_retries: int = 0
+    rebuilt: bool = False
+    advect_seconds: float = 0.0
+    validate_seconds: float = 0.0
+    rebuild_seconds: float = 0.0
+    notes: list = dc_field(default_factory=list)
+
+
+def _field_name(field) -> str | None:
+    if field is None or isinstance(field, str):
+        return field
+    return getattr(field, "name", None) or type(field).__name__
+
+
+class InversionPolicy:
+    """What the animation does when a frame's advection inverts tets.
+
+    Parameters
+    ----------
+    mode : {"stop", "substep", "rebuild"}
+        ``"stop"`` (default): raise :class:`InvertedMeshError` naming the frame, time, field,
+        how many tets and where, and what to do. ``"substep"``: retry the advection from the
+        last valid frame with ``substep_factor`` times more substeps, up to ``max_substep_levels``
+        times; if the same tets still invert the cause is the mesh resolution, and the error says
+        so. ``"rebuild"``: call ``rebuild_fn`` on the last valid mesh (re-tetrahedralize the
+        deformed surface), advect the new mesh and continue with the new topology; rebuilds and
+        their time are counted.
+    rebuild_fn : callable (mesh, t) -> TetMesh, optional
+        Required for ``"rebuild"``. Called with the last valid mesh (its ``points`` at time
+        ``t``); must return a new valid TetMesh of the same surfaces at those positions.
+    max_substep_levels : int
+        How many times ``"substep"`` multiplies the substeps.
+    substep_factor : int
+        Factor per level.
+    rebuild_below_scaled_jacobian : float, optional
+        With ``"rebuild"``: also rebuild (at the new, still valid frame) when the minimum scaled
+        Jacobian drops below this, before anything inverts.
+    same_tets_fraction : float
+        ``"substep"`` calls the cause mesh resolution when at least this fraction of the tets
+        inverted at the finest step also inverted at the first attempt.
+
+    Attributes
+    ----------
+    n_frames, n_retries, n_substepped_frames, n_rebuilds : int
+    rebuild_seconds, validate_seconds, advect_seconds : float
+        Totals over every frame advanced with this policy.
+    """
+
+    def __init__(self, mode: str = "stop", rebuild_fn: Callable | None = None, *,
+                 max_substep_levels: int = 4, substep_factor: int = 2,
+                 rebuild_below_scaled_jacobian: float | None = None,
+                 same_tets_fraction: float = 0.5):
+        if mode not in POLICIES:
+            raise ValueError(f"inversion policy must be one of {POLICIES}, got {mode!r}")
+        if mode == "rebuild" and not callable(rebuild_fn):
+            raise ValueError("policy 'rebuild' needs rebuild_fn(mesh, t) -> TetMesh that "
+                             "re-tetrahedralizes mesh.surface() at its current points; pass it, "
+                             "or use policy 'stop' or 'substep'")
+        if int(max_substep_levels) < 1 or int(substep_factor) < 2:
+            raise ValueError("max_substep_levels must be >= 1 and substep_factor >= 2")
+        self.mode = mode
+        self.rebuild_fn = rebuild_fn
+        self.max_substep_levels = int(max_substep_levels)
+        self.substep_factor = int(substep_factor)
+        self.rebuild_below_scaled_jacobian = rebuild_below_scaled_jacobian
+        self.same_tets_fraction = float(same_tets_fraction)
+        self.n_frames = 0
+        self.n_retries = 0
+        self.n_substepped_frames = 0
+        self.n_rebuilds = 0
+        self.rebuild_seconds = 0.0
+        self.validate_seconds = 0.0
+        self.advect_seconds = 0.0
+
+    def stats(self) -> dict:
+        """Counters as a dict (for report.json)."""
+        return {"policy": self.mode, "n_frames": self.n_frames, "n_retries": self.n_retries,
+                "n_substepped_frames": self.n_substepped_frames, "n_rebuilds": self.n_rebuilds,
+                "rebuild_seconds": self.rebuild_seconds,
+                "validate_seconds": self.validate_seconds, "advect_seconds": self.advect_seconds}
+
+    # ------------------------------------------------------------------ one attempt
+    def _attempt(self, mesh, advect_fn, t0, t1, n_substeps, step, ctx):
+        pin = mesh.points.view()
+        pin.flags.writeable = False
+        ta = time.perf_counter()
+        out = advect_fn(pin, t0, t1, n_substeps)
+        step.advect_seconds += time.perf_counter() - ta
+        out = np.asarray(out)
+        if out.shape != mesh.points.shape:
+            raise ValueError(f"advect_fn returned shape {out.shape}, expected "
+                             f"{mesh.points.shape}: it must map (n, 3) points to (n, 3) points")
+        out = out.astype(np.float64, copy=False)
+        nonfinite = ~np.isfinite(out).all(axis=1)
+        if nonfinite.any():
+            return out, None, int(nonfinite.sum())
+        report = validate(mesh, out)
+        step.validate_seconds += report.seconds
+        return out, report, 0
+
+    # ------------------------------------------------------------------ the frame
+    def advance(self, mesh, advect_fn: Callable, t0: float, t1: float, *, frame=None,
+                field=None, n_substeps: int = 1) -> FrameStep:
+        """Advect ``mesh`` from ``t0`` to ``t1`` and return a validated mesh, or raise.
+
+        Parameters
+        ----------
+        mesh : TetMesh
+            Valid at ``t0`` (its ``points`` are the positions at ``t0``).
+        advect_fn : callable (points_in, t0, t1, n_substeps) -> points_out
+            ``points_in`` (n, 3) float64 (read-only) at ``t0``; returns (n, 3) positions at
+            ``t1`` integrated with ``n_substeps`` steps.
+        t0, t1 : float
+        frame : int, optional
+            Frame number, for messages.
+        field : str or object, optional
+            The field (or its name), for messages.
+        n_substeps : int
+            Substeps of the first attempt.
+
+        Returns
+        -------
+        FrameStep
+
+        Raises
+        ------
+        InvertedMeshError
+            Tets invert and the policy cannot recover; raised before the frame is returned, so
+            nothing of that frame can be rendered.
+        InvalidFrameError
+            The advection produced NaN or infinite positions.
+        """
+        if not callable(advect_fn):
+            raise ValueError("advect_fn must be a callable (points_in, t0, t1, n_substeps) -> "
+                             "points_out")
+        if int(n_substeps) < 1:
+            raise ValueError(f"n_substeps must be >= 1, got {n_substeps}")
+        n_substeps = int(n_substeps)
+        ctx = {"frame": frame, "time": float(t1), "t0": float(t0), "field": _field_name(field)}
+        step = FrameStep(mesh=mesh, report=None, frame=frame, t0=float(t0), t1=float(t1),
+                         n_substeps=n_substeps)
+        self.n_frames += 1
+        try:
+            return self._advance(mesh, advect_fn, float(t0), float(t1), n_substeps, step, ctx)
+        finally:
+            self.advect_seconds += step.advect_seconds
+            self.validate_seconds += step.validate_seconds
+            self.rebuild_seconds += step.rebuild_seconds
+
+    def _advance(self, mesh, advect_fn, t0, t1, n, step, ctx):
+        out, report, n_nonfinite = self._attempt(mesh, advect_fn, t0, t1, n, step, ctx)
+        if report is not None and report.ok:
+            return self._accept(mesh, out, report, n, step, ctx)
+        first_report, first_n_nonfinite = report, n_nonfinite
+
+        if self.mode == "substep":
+            self.n_substepped_frames += 1
+            nk = n
+            for _ in range(self.max_substep_levels):
+                nk *= self.substep_factor
+                self.n_retries += 1
+                step.n_retries += 1
+                out, report, n_nonfinite = self._attempt(mesh, advect_fn, t0, t1, nk, step, ctx)
+                if report is not None and report.ok:
+                    step.notes.append(f"substepped: {n} -> {nk} substeps")
+                    return self._accept(mesh, out, report, nk, step, ctx)
+            if report is None:
+                raise self._nonfinite_error(n_nonfinite, nk, ctx)
+            if first_report is None:
+                same = False
+            else:
+                bad_now = report.bad
+                overlap = np.intersect1d(bad_now, first_report.bad).size
+                same = overlap >= self.same_tets_fraction * max(1, bad_now.size)
+            cause = "resolution" if same else "integration"
+            raise self._inverted_error(mesh, out, report, nk, cause, ctx, n_first=n)
+
+        if self.mode == "rebuild":
+            ta = time.perf_counter()
+            new_mesh = self.rebuild_fn(mesh, t0)
+            dt = time.perf_counter() - ta
+            step.rebuild_seconds += dt
+            self.n_rebuilds += 1
+            step.rebuilt = True
+            step.notes.append(f"rebuilt at t = {t0:g} in {dt:.3f} s "
+                              f"({getattr(new_mesh, 'n_tets', '?')} tets)")
+            self._check_rebuilt(new_mesh, ctx)
+            out, report, n_nonfinite = self._attempt(new_mesh, advect_fn, t0, t1, n, step, ctx)
+            if report is not None and report.ok:
+                return self._accept(new_mesh, out, report, n, step, ctx)
+            if report is None:
+                raise self._nonfinite_error(n_nonfinite, n, ctx)
+            raise self._inverted_error(new_mesh, out, report, n, "rebuild", ctx)
+
+        # stop
+        if first_report is None:
+            raise self._nonfinite_error(first_n_nonfinite, n, ctx)
+        raise self._inverted_error(mesh, out, first_report, n, "deformation", ctx)
+
+    def _check_rebuilt(self, new_mesh, ctx):
+        if not hasattr(new_mesh, "tets") or not hasattr(new_mesh, "with_points"):
+            raise ValueError("rebuild_fn must return a TetMesh, got "
+                             f"{type(new_mesh).__name__}")
+        rep = validate(new_mesh)
+        if rep.ok:
+            return rep
+        raise InvertedMeshError(
+            f"{_where_when(ctx)}: the rebuilt mesh is itself invalid ({rep.summary()}); "
+            "rebuild_fn must return a positively oriented tetrahedralization",
+            report=rep, cause="rebuild", n_substeps=0, **ctx)
+
+    def _accept(self, mesh, out, report, n, step, ctx):
+        new = mesh.with_points(out)
+        step.mesh = new
+        step.report = report
+        step.n_substeps = n
+        thr = self.rebuild_below_scaled_jacobian
+        if self.mode == "rebuild" and thr is not None and report.min_scaled_jacobian < thr:
+            ta = time.perf_counter()
+            rebuilt = self.rebuild_fn(new, ctx["time"])
+            dt = time.perf_counter() - ta
+            step.rebuild_seconds += dt
+            self.n_rebuilds += 1
+            rep = self._check_rebuilt(rebuilt, ctx)
+            step.validate_seconds += rep.seconds
+            step.mesh, step.report, step.rebuilt = rebuilt, rep, True
+            step.notes.append(
+                f"rebuilt at t = {ctx['time']:g} (min scaled Jacobian "
+                f"{report.min_scaled_jacobian:.3g} < {thr:g}) in {dt:.3f} s")
+        return step
+
+    # ------------------------------------------------------------------ messages
+    def _nonfinite_error(self, k, n, ctx):
+        return InvalidFrameError(
+            f"{_where_when(ctx)}: the advection returned NaN or infinite positions for {k} "
+            f"vertices (with {n} substeps); the integration blew up: lower the field strength "
+            "or the time step between frames, or use more substeps", **ctx)
+
+    def _inverted_error(self, mesh, out, report, n, cause, ctx, n_first=None):
+        t_first = math.inf
+        try:
+            s, _ = first_zero_volume_time(mesh.points, out, np.asarray(mesh.tets)[report.bad])
+            if math.isfinite(s):
+                t_first = ctx["t0"] + s * (ctx["time"] - ctx["t0"])
+        except Exception:  # diagnostics only
+            pass
+        what = (f"{report.n_inverted} of {report.n_tets} tets inverted and "
+                f"{report.n_degenerate} collapsed to zero volume (min volume ratio "
+                f"{report.min_volume_ratio:.3g}, min scaled Jacobian "
+                f"{report.min_scaled_jacobian:.3g}), {report.where()}")
+        when = ""
+        if math.isfinite(t_first):
+            when = (f" Moving on straight lines, the first of them reaches zero volume at "
+                    f"t = {t_first:.6g}.")
+        if cause == "resolution":
+            why = (f" The same tets still invert with {n} substeps (first attempt: {n_first}), "
+                   "so the time step is not the cause: the mesh resolution is. The tets there "
+                   "are too large for how strongly the field shears them.")
+            fix = (" Fix: refine the mesh in that region (smaller max tet volume or a finer "
+                   "surface), lower the field strength, or use policy 'rebuild'.")
+        elif cause == "integration":
+            why = (f" With {n} substeps (first attempt: {n_first}) the offending tets change "
+                   "with the step size, so the integration has not converged.")
+            fix = (" Fix: use more substeps or a higher-order integrator, or lower the field "
+                   "strength or the time between frames.")
+        elif cause == "rebuild":
+            why = (" A freshly rebuilt mesh inverts as well over this interval, so one frame "
+                   "step deforms even well-shaped tets past inversion.")
+            fix = (" Fix: lower the field strength or the time between frames (more frames), "
+                   "or refine the mesh.")
+        else:
+            why = ""
+            fix = (" The frame is not rendered. Fix: lower the field strength, refine the mesh "
+                   "where the tets invert, or rerun with policy 'substep' (smaller steps) or "
+                   "'rebuild' (re-tetrahedralize the deformed surface).")
+        msg = f"{_where_when(ctx)}: {what}.{when}{why}{fix}"
+        return InvertedMeshError(msg, report=report, cause=cause, n_substeps=n,
+                                 first_zero_time=t_first, **ctx)
+
+
+def _where_when(ctx) -> str:
+    s = "frame" if ctx.get("frame") is None else f"frame {ctx['frame']}"
+    s += f" (t = {ctx['time']:g}, advected from t = {ctx['t0']:g}"
+    if ctx.get("field"):
+        s += f", field {ctx['field']!r}"
+    return s + ")"
+
+
+def advance_frame(mesh, advect_fn: Callable, t0: float, t1: float, policy="stop",
+                  rebuild_fn: Callable | None = None, *, frame=None, field=None,
+                  n_substeps: int = 1) -> FrameStep:
+    """Advect ``mesh`` from ``t0`` to ``t1``, validate it, and apply the inversion policy.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Valid at ``t0``.
+    advect_fn : callable (points_in, t0, t1, n_substeps) -> points_out
+        ``points_in`` (n, 3) float64 read-only positions at ``t0``; returns (n, 3) positions at
+        ``t1``.
+    t0, t1 : float
+    policy : {"stop", "substep", "rebuild"} or InversionPolicy
+        Pass an :class:`InversionPolicy` to keep counters (rebuilds, retries, time) across
+        frames.
+    rebuild_fn : callable (mesh, t) -> TetMesh, optional
+        For ``policy="rebuild"`` given as a string.
+    frame : int, optional
+    field : str or object, optional
+        Named in error messages.
+    n_substeps : int
+
+    Returns
+    -------
+    FrameStep
+        ``step.mesh`` is valid at ``t1``; render that.
+
+    Raises
+    ------
+    InvertedMeshError, InvalidFrameError
+        See :meth:`InversionPolicy.advance`.
+    """
+    if isinstance(policy, InversionPolicy):
+        if rebuild_fn is not None:
+            raise ValueError("pass rebuild_fn to InversionPolicy, not to advance_frame, when "
+                             "policy is an InversionPolicy")
+        pol = policy
+    else:
+        pol = InversionPolicy(policy, rebuild_fn)
+    return pol.advance(mesh, advect_fn, t0, t1, frame=frame, field=field, n_substeps=n_substeps)
+
+
+# ============================================================================ continuous check
+@nb.njit(cache=True, nogil=True)
+def _det3(ax, ay, az, bx, by, bz, cx, cy, cz):
+    return ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)
+
+
+@nb.njit(cache=True, nogil=True)
+def _cubic(c0, c1, c2, c3, s):
+    return c0 + s * (c1 + s * (c2 + s * c3))
+
+
+@nb.njit(cache=True, nogil=True)
+def _first_root(c0, c1, c2, c3):
+    """Smallest s in [0, 1] with p(s) <= 0 for p = c0 + c1 s + c2 s^2 + c3 s^3 (inf if none)."""
+    if not c0 > 0.0:
+        return 0.0 if c0 <= 0.0 else np.inf  # NaN -> inf
+    # critical points: roots of 3 c3 s^2 + 2 c2 s + c1 in (0, 1)
+    qa = 3.0 * c3
+    qb = 2.0 * c2
+    qc = c1
+    r = np.empty(3)
+    nr = 0
+    if qa == 0.0:
+        if qb != 0.0:
+            x = -qc / qb
+            if 0.0 < x < 1.0:
+                r[nr] = x
+                nr += 1
+    else:
+        disc = qb * qb - 4.0 * qa * qc
+        if disc >= 0.0:
+            sq = math.sqrt(disc)
+            q = -0.5 * (qb + sq) if qb >= 0.0 else -0.5 * (qb - sq)
+            x1 = q / qa
+            if 0.0 < x1 < 1.0:
+                r[nr] = x1
+                nr += 1
+            if q != 0.0:
+                x2 = qc / q
+                if 0.0 < x2 < 1.0:
+                    r[nr] = x2
+                    nr += 1
+    if nr == 2 and r[1] < r[0]:
+        r[0], r[1] = r[1], r[0]
+    r[nr] = 1.0
+    nr += 1
+    lo = 0.0
+    for k in range(nr):
+        hi = r[k]
+        if _cubic(c0, c1, c2, c3, hi) <= 0.0:
+            # p(lo) > 0 >= p(hi): bisect
+            for _ in range(200):
+                mid = 0.5 * (lo + hi)
+                if mid <= lo or mid >= hi:
+                    break
+                if _cubic(c0, c1, c2, c3, mid) <= 0.0:
+                    hi = mid
+                else:
+                    lo = mid
+            return hi
+        lo = hi
+    return np.inf
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _first_zero_kernel(p0, p1, tets, out):
+    m = tets.shape[0]
+    for i in nb.prange(m):
+        a = tets[i, 0]
+        e = np.empty((3, 3))
+        f = np.empty((3, 3))
+        for k in range(3):
+            v = tets[i, k + 1]
+            for j in range(3):
+                e[k, j] = p0[v, j] - p0[a, j]
+                f[k, j] = (p1[v, j] - p1[a, j]) - e[k, j]
+        c0 = _det3(e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2], e[2, 0], e[2, 1], e[2, 2])
+        c1 = (_det3(f[0, 0], f[0, 1], f[0, 2], e[1, 0], e[1, 1], e[1, 2], e[2, 0], e[2, 1], e[2, 2])
+              + _det3(e[0, 0], e[0, 1], e[0, 2], f[1, 0], f[1, 1], f[1, 2], e[2, 0], e[2, 1],
+                      e[2, 2])
+              + _det3(e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2], f[2, 0], f[2, 1],
+                      f[2, 2]))
+        c2 = (_det3(e[0, 0], e[0, 1], e[0, 2], f[1, 0], f[1, 1], f[1, 2], f[2, 0], f[2, 1], f[2, 2])
+              + _det3(f[0, 0], f[0, 1], f[0, 2], e[1, 0], e[1, 1], e[1, 2], f[2, 0], f[2, 1],
+                      f[2, 2])
+              + _det3(f[0, 0], f[0, 1], f[0, 2], f[1, 0], f[1, 1], f[1, 2], e[2, 0], e[2, 1],
+                      e[2, 2]))
+        c3 = _det3(f[0, 0], f[0, 1], f[0, 2], f[1, 0], f[1, 1], f[1, 2], f[2, 0], f[2, 1], f[2, 2])
+        out[i] = _first_root(c0, c1, c2, c3)
+
+
+def first_zero_volume_time(points0, points1, tets, *, per_tet: bool = False):
+    """First time in [0, 1] at which a tet's volume reaches zero, vertices moving on lines.
+
+    With ``p(s) = (1 - s) points0 + s points1`` the signed volume of a tet is a cubic in ``s``;
+    its coefficients come from the edge vectors and their displacements (multilinearity of the
+    determinant). The cubic is split at its critical points into monotone pieces and the first
+    piece whose end is <= 0 is bisected to float precision. Float64 arithmetic (not exact): a
+    tet that only touches zero volume tangentially may or may not be reported.
+
+    Parameters
+    ----------
+    points0, points1 : (n, 3) float64
+        Positions at the two frames.
+    tets : (m, 4) int
+    per_tet : bool
+        Return the time of every tet instead of the minimum.
+
+    Returns
+    -------
+    (s, tet) : (float, int)
+        When ``per_tet`` is False: the earliest parameter (``inf`` if no tet reaches zero
+        volume in [0, 1]) and the tet that does (-1 if none). A tet already flat or inverted at
+        ``points0`` gives 0.
+    s : (m,) float64
+        When ``per_tet`` is True: each tet's earliest parameter, ``inf`` where none.
+    """
+    p0 = np.ascontiguousarray(points0, dtype=np.float64)
+    p1 = np.ascontiguousarray(points1, dtype=np.float64)
+    tets = np.ascontiguousarray(tets)
+    if p0.ndim != 2 or p0.shape[1] != 3 or p1.shape != p0.shape:
+        raise ValueError(f"points0 and points1 must both have shape (n, 3), got {p0.shape} and "
+                         f"{p1.shape}")
+    if tets.ndim != 2 or tets.shape[1] != 4:
+        raise ValueError(f"tets must have shape (m, 4), got {tets.shape}")
+    if tets.dtype not in (np.int32, np.int64):
+        tets = tets.astype(np.int64)
+    if len(tets) and (tets.min() < 0 or tets.max() >= len(p0)):
+        raise ValueError("tets index points out of range")
+    out = np.empty(len(tets), dtype=np.float64)
+    if len(tets):
+        _first_zero_kernel(p0, p1, tets, out)
+    if per_tet:
+        return out
+    if len(out) == 0:
+        return math.inf, -1
+    k = int(np.argmin(out))
+    return (float(out[k]), k) if math.isfinite(out[k]) else (math.inf, -1)
