@@ -53,12 +53,13 @@ _SQRT2 = math.sqrt(2.0)
 
 # ============================================================================ validation kernel
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _validate_kernel(points, tets, rest_det, signs, n_chunks, counts, mins):
+def _validate_kernel(points, tets, inv_rest_det, signs, n_chunks, counts, mins):
     """Filtered orientation plus quality of every tet, over chunks written disjointly.
 
     signs[i]: +1 / -1 certified, 2 certified zero, 0 uncertain.
     counts[c] = (#uncertain, #certified negative, #certified zero) of chunk c.
     mins[c] = (min volume ratio, min scaled Jacobian) of chunk c, from float64 determinants.
+    inv_rest_det[i] = 1 / rest determinant (NaN where the rest tet is not positive: skipped).
     """
     m = tets.shape[0]
     size = (m + n_chunks - 1) // n_chunks
@@ -69,7 +70,10 @@ def _validate_kernel(points, tets, rest_det, signs, n_chunks, counts, mins):
         n_neg = 0
         n_zero = 0
         min_ratio = np.inf
-        min_sj = np.inf
+        # the scaled Jacobian's square keeps its sign: key = det |det| / lm, tracked as the
+        # fraction best_num / best_den without dividing per tet
+        best_num = 1.0
+        best_den = 0.0  # +inf
         for i in range(lo, hi):
             ia = tets[i, 0]
             ib = tets[i, 1]
@@ -95,28 +99,36 @@ def _validate_kernel(points, tets, rest_det, signs, n_chunks, counts, mins):
                 n_neg += 1
             elif s == 2:
                 n_zero += 1
-            r = rest_det[i]
-            if r > 0.0:
-                ratio = det / r
-                if ratio < min_ratio:
-                    min_ratio = ratio
-            # scaled Jacobian: det / max over corners of the product of the 3 edge lengths
-            # there, times sqrt(2) so that the regular tet scores 1
+            ratio = det * inv_rest_det[i]
+            if ratio < min_ratio:
+                min_ratio = ratio
+            # scaled Jacobian: det / sqrt(max over corners of the product of the squared
+            # lengths of the 3 edges there), times sqrt(2) so that the regular tet scores 1
             l1 = (bx - ax) ** 2 + (by - ay) ** 2 + (bz - az) ** 2
             l2 = (cx - ax) ** 2 + (cy - ay) ** 2 + (cz - az) ** 2
-            l3 = (dx - ax) ** 2 + (dy - ay) ** 2 + (dz - az) ** 2
+            # (written as the filter's differences x - d so that the compiler can reuse them)
+            l3 = (ax - dx) ** 2 + (ay - dy) ** 2 + (az - dz) ** 2
             l4 = (cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2
-            l5 = (dx - bx) ** 2 + (dy - by) ** 2 + (dz - bz) ** 2
-            l6 = (dx - cx) ** 2 + (dy - cy) ** 2 + (dz - cz) ** 2
+            l5 = (bx - dx) ** 2 + (by - dy) ** 2 + (bz - dz) ** 2
+            l6 = (cx - dx) ** 2 + (cy - dy) ** 2 + (cz - dz) ** 2
             lm = max(max(l1 * l2 * l3, l1 * l4 * l5), max(l2 * l4 * l6, l3 * l5 * l6))
-            sj = _SQRT2 * det / math.sqrt(lm) if lm > 0.0 else 0.0
-            if sj < min_sj:
-                min_sj = sj
+            num = det * abs(det)
+            if lm > 0.0:
+                if num * best_den < best_num * lm:
+                    best_num = num
+                    best_den = lm
+            elif best_num > 0.0 or best_den == 0.0:  # all vertices coincide: scaled J. 0
+                best_num = 0.0
+                best_den = 1.0
         counts[ch, 0] = n_unk
         counts[ch, 1] = n_neg
         counts[ch, 2] = n_zero
         mins[ch, 0] = min_ratio
-        mins[ch, 1] = min_sj
+        if best_den == 0.0:
+            mins[ch, 1] = np.inf
+        else:
+            key = best_num / best_den
+            mins[ch, 1] = _SQRT2 * math.copysign(math.sqrt(abs(key)), key)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -128,6 +140,27 @@ def _fingerprint(points):
         w = 1.0 + (i % 1021) * 0.0009765625
         s += w * (points[i, 0] + 1.7 * points[i, 1] + 2.3 * points[i, 2])
     return s
+
+
+def _part1by2(x):
+    """Spread the low 21 bits of uint64 x so that two zero bits follow each."""
+    x = x & np.uint64(0x1FFFFF)
+    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return x
+
+
+def _morton_order(c: np.ndarray) -> np.ndarray:
+    """(m,) int64 permutation sorting the points c (m, 3) along a Morton (Z-order) curve."""
+    lo = c.min(axis=0)
+    ext = np.maximum(c.max(axis=0) - lo, np.finfo(np.float64).tiny)
+    q = ((c - lo) / ext * (2**21 - 1)).astype(np.uint64)
+    code = _part1by2(q[:, 0]) | (_part1by2(q[:, 1]) << np.uint64(1)) | (
+        _part1by2(q[:, 2]) << np.uint64(2))
+    return np.argsort(code, kind="stable").astype(np.int64)
 
 
 # ============================================================================ report
@@ -256,17 +289,26 @@ class Validator:
         tets = np.asarray(mesh.tets)
         if tets.ndim != 2 or tets.shape[1] != 4 or len(tets) == 0:
             raise ValueError(f"mesh.tets must have shape (m, 4) with m > 0, got {tets.shape}")
-        self.tets = np.ascontiguousarray(tets)
+        if tets.dtype not in (np.int32, np.int64):
+            tets = tets.astype(np.int64)
         self.n_points = len(mesh.rest_points)
         rest = _check_points(mesh.rest_points, self.n_points)
         if not np.isfinite(rest).all():
             raise ValueError("mesh.rest_points contain NaN or inf; rebuild the mesh")
+        if tets.min() < 0 or tets.max() >= self.n_points:
+            raise ValueError("mesh.tets index points out of range")
+        # visit the tets in Morton order of their rest centroids: neighbouring tets share
+        # vertices, so the gathers hit the cache (about 3x faster than mesher order)
+        self.order = _morton_order(rest[tets].mean(axis=1))
+        self.tets = np.ascontiguousarray(tets[self.order])
         m = len(self.tets)
         n_chunks = _n_chunks(m)
         self.rest_det = np.empty(m, dtype=np.float64)
         signs = np.empty(m, dtype=np.int8)
         _orient_filter_tets_parallel(rest, self.tets, self.rest_det, signs, n_chunks,
                                      np.zeros((n_chunks, 3), dtype=np.int64))
+        with np.errstate(divide="ignore"):
+            self._inv_rest_det = np.where(self.rest_det > 0, 1.0 / self.rest_det, np.nan)
         self._rest_fingerprint = _fingerprint(rest)
 
     def __call__(self, points) -> ValidationReport:
@@ -294,7 +336,7 @@ class Validator:
         counts = np.zeros((n_chunks, 3), dtype=np.int64)
         mins = np.empty((n_chunks, 2), dtype=np.float64)
         signs = np.empty(m, dtype=np.int8)
-        _validate_kernel(points, tets, self.rest_det, signs, n_chunks, counts, mins)
+        _validate_kernel(points, tets, self._inv_rest_det, signs, n_chunks, counts, mins)
         n_unknown, n_neg, n_zero = (int(x) for x in counts.sum(axis=0))
         n_big = 0
         if n_unknown:
@@ -307,12 +349,14 @@ class Validator:
                     f"{len(bad_v)} vertices have NaN or infinite coordinates (first: "
                     f"{bad_v[:5].tolist()}); the deformation blew up: lower the time step or "
                     "the field strength") from None
+        # indices in the Morton order, mapped back to the mesh's tet order
         if n_unknown or n_neg:
-            inverted = np.flatnonzero(signs == -1)
+            inverted = np.sort(self.order[np.flatnonzero(signs == -1)])
         else:
             inverted = np.empty(0, dtype=np.int64)
         if n_unknown or n_zero:
-            degenerate = np.flatnonzero((signs == 0) | (signs == SIGN_ZERO_CERTIFIED))
+            degenerate = np.sort(self.order[np.flatnonzero(
+                (signs == 0) | (signs == SIGN_ZERO_CERTIFIED))])
         else:
             degenerate = np.empty(0, dtype=np.int64)
         ok = len(inverted) == 0 and len(degenerate) == 0
@@ -322,7 +366,7 @@ class Validator:
         if not ok:
             min_ratio = min(min_ratio, 0.0)
             min_sj = min(min_sj, 0.0)
-            bad = np.union1d(inverted, degenerate)
+            bad = np.flatnonzero(signs != 1)
             corners = points[tets[bad]]  # (k, 4, 3)
             bad_bounds = np.stack([corners.min(axis=(0, 1)), corners.max(axis=(0, 1))])
             bad_centroid = corners.mean(axis=1).mean(axis=0)
@@ -800,35 +844,32 @@ def _first_root(c0, c1, c2, c3):
     qa = 3.0 * c3
     qb = 2.0 * c2
     qc = c1
-    r = np.empty(3)
-    nr = 0
+    # up to two critical points r1 <= r2 (2.0 = none), then the end point 1
+    r1 = 2.0
+    r2 = 2.0
     if qa == 0.0:
         if qb != 0.0:
             x = -qc / qb
             if 0.0 < x < 1.0:
-                r[nr] = x
-                nr += 1
+                r1 = x
     else:
         disc = qb * qb - 4.0 * qa * qc
         if disc >= 0.0:
             sq = math.sqrt(disc)
             q = -0.5 * (qb + sq) if qb >= 0.0 else -0.5 * (qb - sq)
             x1 = q / qa
-            if 0.0 < x1 < 1.0:
-                r[nr] = x1
-                nr += 1
-            if q != 0.0:
-                x2 = qc / q
-                if 0.0 < x2 < 1.0:
-                    r[nr] = x2
-                    nr += 1
-    if nr == 2 and r[1] < r[0]:
-        r[0], r[1] = r[1], r[0]
-    r[nr] = 1.0
-    nr += 1
+            x2 = qc / q if q != 0.0 else 2.0
+            if not 0.0 < x1 < 1.0:
+                x1 = 2.0
+            if not 0.0 < x2 < 1.0:
+                x2 = 2.0
+            r1 = min(x1, x2)
+            r2 = max(x1, x2)
     lo = 0.0
-    for k in range(nr):
-        hi = r[k]
+    for k in range(3):
+        hi = r1 if k == 0 else (r2 if k == 1 else 1.0)
+        if hi > 1.0:
+            continue
         if _cubic(c0, c1, c2, c3, hi) <= 0.0:
             # p(lo) > 0 >= p(hi): bisect
             for _ in range(200):
@@ -849,25 +890,37 @@ def _first_zero_kernel(p0, p1, tets, out):
     m = tets.shape[0]
     for i in nb.prange(m):
         a = tets[i, 0]
-        e = np.empty((3, 3))
-        f = np.empty((3, 3))
-        for k in range(3):
-            v = tets[i, k + 1]
-            for j in range(3):
-                e[k, j] = p0[v, j] - p0[a, j]
-                f[k, j] = (p1[v, j] - p1[a, j]) - e[k, j]
-        c0 = _det3(e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2], e[2, 0], e[2, 1], e[2, 2])
-        c1 = (_det3(f[0, 0], f[0, 1], f[0, 2], e[1, 0], e[1, 1], e[1, 2], e[2, 0], e[2, 1], e[2, 2])
-              + _det3(e[0, 0], e[0, 1], e[0, 2], f[1, 0], f[1, 1], f[1, 2], e[2, 0], e[2, 1],
-                      e[2, 2])
-              + _det3(e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2], f[2, 0], f[2, 1],
-                      f[2, 2]))
-        c2 = (_det3(e[0, 0], e[0, 1], e[0, 2], f[1, 0], f[1, 1], f[1, 2], f[2, 0], f[2, 1], f[2, 2])
-              + _det3(f[0, 0], f[0, 1], f[0, 2], e[1, 0], e[1, 1], e[1, 2], f[2, 0], f[2, 1],
-                      f[2, 2])
-              + _det3(f[0, 0], f[0, 1], f[0, 2], f[1, 0], f[1, 1], f[1, 2], e[2, 0], e[2, 1],
-                      e[2, 2]))
-        c3 = _det3(f[0, 0], f[0, 1], f[0, 2], f[1, 0], f[1, 1], f[1, 2], f[2, 0], f[2, 1], f[2, 2])
+        b = tets[i, 1]
+        c = tets[i, 2]
+        d = tets[i, 3]
+        # edges e_k at s = 0 and their displacements f_k (edge at s is e_k + s f_k)
+        e1x = p0[b, 0] - p0[a, 0]
+        e1y = p0[b, 1] - p0[a, 1]
+        e1z = p0[b, 2] - p0[a, 2]
+        e2x = p0[c, 0] - p0[a, 0]
+        e2y = p0[c, 1] - p0[a, 1]
+        e2z = p0[c, 2] - p0[a, 2]
+        e3x = p0[d, 0] - p0[a, 0]
+        e3y = p0[d, 1] - p0[a, 1]
+        e3z = p0[d, 2] - p0[a, 2]
+        f1x = (p1[b, 0] - p1[a, 0]) - e1x
+        f1y = (p1[b, 1] - p1[a, 1]) - e1y
+        f1z = (p1[b, 2] - p1[a, 2]) - e1z
+        f2x = (p1[c, 0] - p1[a, 0]) - e2x
+        f2y = (p1[c, 1] - p1[a, 1]) - e2y
+        f2z = (p1[c, 2] - p1[a, 2]) - e2z
+        f3x = (p1[d, 0] - p1[a, 0]) - e3x
+        f3y = (p1[d, 1] - p1[a, 1]) - e3y
+        f3z = (p1[d, 2] - p1[a, 2]) - e3z
+        # det(e1 + s f1, e2 + s f2, e3 + s f3) = c0 + c1 s + c2 s^2 + c3 s^3 (multilinearity)
+        c0 = _det3(e1x, e1y, e1z, e2x, e2y, e2z, e3x, e3y, e3z)
+        c1 = (_det3(f1x, f1y, f1z, e2x, e2y, e2z, e3x, e3y, e3z)
+              + _det3(e1x, e1y, e1z, f2x, f2y, f2z, e3x, e3y, e3z)
+              + _det3(e1x, e1y, e1z, e2x, e2y, e2z, f3x, f3y, f3z))
+        c2 = (_det3(e1x, e1y, e1z, f2x, f2y, f2z, f3x, f3y, f3z)
+              + _det3(f1x, f1y, f1z, e2x, e2y, e2z, f3x, f3y, f3z)
+              + _det3(f1x, f1y, f1z, f2x, f2y, f2z, e3x, e3y, e3z))
+        c3 = _det3(f1x, f1y, f1z, f2x, f2y, f2z, f3x, f3y, f3z)
         out[i] = _first_root(c0, c1, c2, c3)
 
 
