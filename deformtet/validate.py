@@ -142,27 +142,6 @@ def _fingerprint(points):
     return s
 
 
-def _part1by2(x):
-    """Spread the low 21 bits of uint64 x so that two zero bits follow each."""
-    x = x & np.uint64(0x1FFFFF)
-    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
-    return x
-
-
-def _morton_order(c: np.ndarray) -> np.ndarray:
-    """(m,) int64 permutation sorting the points c (m, 3) along a Morton (Z-order) curve."""
-    lo = c.min(axis=0)
-    ext = np.maximum(c.max(axis=0) - lo, np.finfo(np.float64).tiny)
-    q = ((c - lo) / ext * (2**21 - 1)).astype(np.uint64)
-    code = _part1by2(q[:, 0]) | (_part1by2(q[:, 1]) << np.uint64(1)) | (
-        _part1by2(q[:, 2]) << np.uint64(2))
-    return np.argsort(code, kind="stable").astype(np.int64)
-
-
 # ============================================================================ report
 @dataclass(frozen=True)
 class ValidationReport:
@@ -279,6 +258,14 @@ class Validator:
     mesh : TetMesh
         Topology (``tets``) and rest positions (``rest_points``).
 
+    Attributes
+    ----------
+    order : (m,) int64
+        The order in which the tets are visited (``tets[order]``); reported indices are always
+        the mesh's own.
+    rest_det : (m,) float64
+        6 x rest volume of ``tets[order]``.
+
     Examples
     --------
     >>> check = Validator(mesh)            # doctest: +SKIP
@@ -297,9 +284,10 @@ class Validator:
             raise ValueError("mesh.rest_points contain NaN or inf; rebuild the mesh")
         if tets.min() < 0 or tets.max() >= self.n_points:
             raise ValueError("mesh.tets index points out of range")
-        # visit the tets in Morton order of their rest centroids: neighbouring tets share
-        # vertices, so the gathers hit the cache (about 3x faster than mesher order)
-        self.order = _morton_order(rest[tets].mean(axis=1))
+        # visit the tets sorted by their smallest vertex index: the tets around a vertex become
+        # consecutive and share their vertices in cache (gathers about 3x faster than in
+        # TetGen's output order, when the vertex numbering is spatially coherent)
+        self.order = np.argsort(tets.min(axis=1), kind="stable").astype(np.int64)
         self.tets = np.ascontiguousarray(tets[self.order])
         m = len(self.tets)
         n_chunks = _n_chunks(m)
