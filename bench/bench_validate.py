@@ -172,8 +172,8 @@ def main():
     print(f"  Python Fractions              : {t_frac * 1e6:8.3f} us per tet "
           f"({t_frac / (t_all / k):.0f}x slower), agree: {ok_frac}")
     print("\ncolumns: 1-thr CPU = validate with one numba thread, process CPU time; orient_tets ="
-          " the filter + exact stages alone over the mesher's tet order (no quality, no Morton "
-          "reordering); numpy vol = plain float64 volumes with numpy (no exactness)")
+          " the filter + exact stages alone over the mesher's tet order (no quality, no "
+          "reordering of the tets); numpy vol = plain float64 volumes with numpy (no exactness)")
     print("render-time ratio: to be measured with the walk (validate ms / render ms per frame)")
 
 

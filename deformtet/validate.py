@@ -285,8 +285,8 @@ class Validator:
         if tets.min() < 0 or tets.max() >= self.n_points:
             raise ValueError("mesh.tets index points out of range")
         # visit the tets sorted by their smallest vertex index: the tets around a vertex become
-        # consecutive and share their vertices in cache (gathers about 3x faster than in
-        # TetGen's output order, when the vertex numbering is spatially coherent)
+        # consecutive and share their vertices in cache (faster than TetGen's output order
+        # when the vertex numbering is spatially coherent)
         self.order = np.argsort(tets.min(axis=1), kind="stable").astype(np.int64)
         self.tets = np.ascontiguousarray(tets[self.order])
         m = len(self.tets)

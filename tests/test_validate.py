@@ -20,7 +20,7 @@ from deformtet.validate import (
 from _meshes import kuhn_grid, tetgen_scene
 
 
-# ------------------------------------------------------------------ independent helpers
+# ------------------------------------------------------------------ independent references
 def np_volumes(points, tets):
     p = points[tets]
     return np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]),
