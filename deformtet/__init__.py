@@ -9,7 +9,12 @@ from .build import (BackendCrash, BackendError, default_domain, has_tetgen,  # n
                     tetrahedralize)
 from .surfaces import InputError, data_path, load_surface  # noqa: E402
 from .tetmesh import FACE_VERTS, TetMesh, TetMeshError  # noqa: E402
+from .validate import (FrameStep, InvalidFrameError, InversionPolicy,  # noqa: E402
+                       InvertedMeshError, ValidationReport, Validator, advance_frame,
+                       first_zero_volume_time, validate)
 
 __all__ = ["FACE_VERTS", "BackendCrash", "BackendError", "InputError", "TetMesh",
            "TetMeshError", "__version__", "data_path", "default_domain", "has_tetgen",
-           "load_surface", "tetrahedralize"]
+           "load_surface", "tetrahedralize", "FrameStep", "InvalidFrameError",
+           "InversionPolicy", "InvertedMeshError", "ValidationReport", "Validator",
+           "advance_frame", "first_zero_volume_time", "validate"]

@@ -124,8 +124,9 @@ class TetMesh:
         self.tri_of_face = np.ascontiguousarray(tri_of_face, dtype=np.int32)
         self.surface_faces = np.ascontiguousarray(surface_faces, dtype=np.int32)
         self.surface_ids = np.ascontiguousarray(surface_ids, dtype=np.int32)
-        self.rest_points = (self.points if rest_points is None
+        self.rest_points = (self.points.copy() if rest_points is None
                             else np.ascontiguousarray(rest_points, dtype=np.float64))
+        self.rest_points.setflags(write=False)
         self.stats = dict(stats or {})
         for name in ("tets", "neighbors", "constrained", "labels", "tri_of_face",
                      "surface_faces", "surface_ids"):

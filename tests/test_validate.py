@@ -205,12 +205,18 @@ def test_bad_points_raise_clear_errors(grid):
         validate(grid, p)
 
 
-def test_rest_volume_cache_follows_in_place_edits():
+def test_rest_pose_is_read_only_and_ratio_follows_it():
+    from deformtet import TetMesh
+
     mesh = kuhn_grid((2, 2, 2))
     validate(mesh)
     p = mesh.points.copy()
-    mesh.rest_points[:] *= 2.0  # rest volumes x8 (rest_points aliases points here)
-    rep = validate(mesh, p)
+    with pytest.raises(ValueError):
+        mesh.rest_points[:] *= 2.0
+    doubled = TetMesh(mesh.points, mesh.tets, mesh.neighbors, mesh.constrained, mesh.labels,
+                      mesh.tri_of_face, mesh.surface_faces, mesh.surface_ids,
+                      rest_points=mesh.rest_points * 2.0)
+    rep = validate(doubled, p)
     assert rep.min_volume_ratio == pytest.approx(1 / 8)
 
 
