@@ -443,3 +443,30 @@ def print_table(report: dict) -> str:
     text = "\n".join(lines)
     print(text)
     return text
+
+
+def run_script(scene_fn, argv=None) -> int:
+    """Command line of an animation script: ``[--frames N] [--size W] [--out DIR] ...``.
+
+    Parameters
+    ----------
+    scene_fn : callable () -> Scene
+    """
+    import argparse
+
+    sc = scene_fn()
+    ap = argparse.ArgumentParser(description=f"Run the {sc.name} animation.")
+    ap.add_argument("--frames", type=int, default=None, help=f"default {sc.frames}")
+    ap.add_argument("--size", type=int, default=None, help=f"default {sc.width}")
+    ap.add_argument("--out", default=f"out/{sc.name}")
+    ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument("--policy", choices=["stop", "substep", "rebuild"])
+    ap.add_argument("--cost", action="store_true")
+    ap.add_argument("--precision", default="float64", choices=["float64", "float32"])
+    args = ap.parse_args(argv)
+    res = animate(sc, args.out, frames=args.frames, size=args.size,
+                  baselines=not args.no_baselines, policy=args.policy, cost_images=args.cost,
+                  precision=args.precision)
+    print_table(res.report)
+    print(f"outputs in {res.out}/ (frames/, animation.gif, report.json, times.png)")
+    return 0

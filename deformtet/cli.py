@@ -31,6 +31,56 @@ def _cmd_build(args) -> int:
     return 0
 
 
+def _cmd_animate(args) -> int:
+    from .animate import animate, print_table
+    from .scene import load_scene_script
+
+    scene = load_scene_script(args.script)
+    res = animate(scene, args.out or f"out/{scene.name}", frames=args.frames, size=args.size,
+                  baselines=not args.no_baselines, policy=args.policy,
+                  cost_images=args.cost, kd_frames=args.kd_frames, precision=args.precision)
+    print_table(res.report)
+    print(f"outputs in {res.out}/ (frames/, animation.gif, report.json, times.png)")
+    return 0
+
+
+def _load_mesh_or_scene(target, frame):
+    """A saved TetMesh (npz), a mesh file to build, or a scene script (deformed to a frame)."""
+    from pathlib import Path
+
+    import deformtet as dt
+
+    p = Path(target)
+    if p.suffix == ".npz":
+        return dt.TetMesh.load(p), None
+    if p.suffix == ".py":
+        import fields
+
+        from .animate import build_scene_mesh
+        from .scene import load_scene_script
+
+        scene = load_scene_script(p)
+        mesh, _ = build_scene_mesh(scene)
+        times = scene.times()
+        k = min(max(int(frame or 0), 0), len(times) - 1)
+        pts = mesh.points
+        for a, b in zip(times[:k], times[1:k + 1]):
+            pts = fields.advect(scene.field, pts, a, b)
+        return mesh, pts
+    return dt.tetrahedralize(target), None
+
+
+def _cmd_view(args) -> int:
+    from .view import show
+
+    mesh, pts = _load_mesh_or_scene(args.target, args.frame)
+    img = show(mesh, pts, clip=args.clip, clip_at=args.clip_at, color_by=args.color,
+               screenshot=args.screenshot)
+    if args.screenshot:
+        print(f"wrote {args.screenshot} ({img.shape[1]}x{img.shape[0]})")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="deformtet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -44,6 +94,28 @@ def main(argv=None) -> int:
     b.add_argument("--no-cache", action="store_true")
     b.add_argument("--out", help="save the TetMesh (npz)")
     b.set_defaults(func=_cmd_build)
+
+    a = sub.add_parser("animate", help="run a scene script: build once, deform, validate, "
+                                       "render every frame; compare with kd-tree and Embree")
+    a.add_argument("script", help="an animation script, e.g. animations/armadillo_twist.py")
+    a.add_argument("--frames", type=int, help="override the scene's frame count")
+    a.add_argument("--size", type=int, help="override the image size (square)")
+    a.add_argument("--out", help="output folder (default out/<scene name>)")
+    a.add_argument("--no-baselines", action="store_true", help="skip the kd-tree and Embree")
+    a.add_argument("--policy", choices=["stop", "substep", "rebuild"])
+    a.add_argument("--cost", action="store_true", help="write cost (tets/nodes visited) images")
+    a.add_argument("--kd-frames", action="store_true", help="write the kd-tree's images too")
+    a.add_argument("--precision", default="float64", choices=["float64", "float32"])
+    a.set_defaults(func=_cmd_animate)
+
+    v = sub.add_parser("view", help="show a tet mesh cutaway (pyvista)")
+    v.add_argument("target", help="a scene script (.py), a saved TetMesh (.npz) or a mesh file")
+    v.add_argument("--frame", type=int, default=0, help="scene frame to show (deformed)")
+    v.add_argument("--clip", default="x", choices=["x", "y", "z", "none"])
+    v.add_argument("--clip-at", type=float, default=0.5)
+    v.add_argument("--color", default="labels", choices=["labels", "quality", "volume_ratio"])
+    v.add_argument("--screenshot", help="render off-screen to this PNG (no display needed)")
+    v.set_defaults(func=_cmd_view)
     args = parser.parse_args(argv)
     from .surfaces import InputError
 
