@@ -81,6 +81,26 @@ def _cmd_view(args) -> int:
     return 0
 
 
+def _cmd_check(args) -> int:
+    from .check import check_scene, format_table
+    from .scene import load_scene_script
+
+    all_ok = True
+    results = []
+    for script in args.scripts:
+        try:
+            scene = load_scene_script(script)
+        except Exception as exc:  # noqa: BLE001 - one broken script does not hide the others
+            print(f"{script}: could not be loaded: {type(exc).__name__}: {exc}")
+            all_ok = False
+            continue
+        res = check_scene(scene, frames=args.frames, size=args.size)
+        results.extend(res)
+        all_ok &= all(r.ok for r in res)
+    print(format_table(results))
+    return 0 if all_ok else 1
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="deformtet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +136,12 @@ def main(argv=None) -> int:
     v.add_argument("--color", default="labels", choices=["labels", "quality", "volume_ratio"])
     v.add_argument("--screenshot", help="render off-screen to this PNG (no display needed)")
     v.set_defaults(func=_cmd_view)
+    c = sub.add_parser("check", help="check scene scripts (valid frames, walk = kd-tree, "
+                                     "reversibility); exit 0 only when all pass")
+    c.add_argument("scripts", nargs="+")
+    c.add_argument("--frames", type=int)
+    c.add_argument("--size", type=int)
+    c.set_defaults(func=_cmd_check)
     args = parser.parse_args(argv)
     from .surfaces import InputError
 

@@ -1,0 +1,195 @@
+"""Validity checks of a scene: the same checks for ``deformtet check`` and the pytest plugin.
+
+For a scene at its reduced check size (``scene.check_frames`` frames of ``scene.check_size``
+pixels, overridable):
+
+- ``build``: the scene builds (or loads from the cache), and its domain contains the camera path
+  and the geometry swept over all frames;
+- ``frames_valid``: every frame validates exactly (zero inverted and zero degenerate tets);
+- ``walk_matches_kdtree``: every frame's tet walk agrees with a kd-tree rebuilt from the same
+  deformed triangles on >= 99.99% of pixels, with zero lost rays and zero step-cap hits;
+- ``reversible`` (scenes with ``reversible_tolerance``): the surface returns to its start at
+  ``t1`` within that fraction of the domain diagonal.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scene import Scene
+
+CHECKS = ("build", "frames_valid", "walk_matches_kdtree", "reversible")
+MIN_AGREEMENT = 0.9999
+
+
+@dataclass
+class CheckResult:
+    """One check of one scene: ``ok``, the numbers, and on failure a message saying what to do."""
+
+    scene: str
+    check: str
+    ok: bool
+    skipped: bool = False
+    message: str = ""
+    numbers: dict = field(default_factory=dict)
+
+
+class SceneRun:
+    """Build once and step through the frames once; every check reads from it."""
+
+    def __init__(self, scene: Scene, frames: int | None = None, size: int | None = None):
+        self.scene = scene.reduced(frames=frames or scene.check_frames,
+                                   size=size or scene.check_size)
+        self._done = False
+        self.error: Exception | None = None
+        self.results: dict[str, CheckResult] = {}
+
+    def run(self) -> dict[str, CheckResult]:
+        if not self._done:
+            self._done = True
+            self._run()
+        return self.results
+
+    def _fail_rest(self, after: str, msg: str):
+        for c in CHECKS[CHECKS.index(after) + 1:]:
+            self.results.setdefault(c, CheckResult(self.scene.name, c, False,
+                                                   message=f"not run: {msg}"))
+
+    def _run(self):
+        import fields
+
+        from .animate import build_scene_mesh
+        from .kdtree import KdTree
+        from .render import render
+        from .validate import validate
+
+        sc = self.scene
+        name = sc.name
+        times = sc.times()
+        # ---- build and domain
+        t_start = time.perf_counter()
+        try:
+            mesh, domain = build_scene_mesh(sc, progress=False)
+        except Exception as exc:  # noqa: BLE001 - reported as the failed check
+            self.results["build"] = CheckResult(
+                name, "build", False, message=f"scene {name!r}: the build failed: {exc}")
+            self._fail_rest("build", "the build failed")
+            return
+        lo, hi = mesh.points.min(axis=0), mesh.points.max(axis=0)
+        problems = []
+        for t in times:
+            eye, _ = sc.eye_target(t)
+            if (eye <= lo).any() or (eye >= hi).any():
+                problems.append(f"the camera at t={t:.4g} ({np.round(eye, 4).tolist()}) is "
+                                f"outside the domain {[lo.tolist(), hi.tolist()]}")
+                break
+        self.results["build"] = CheckResult(
+            name, "build", not problems,
+            message=("; ".join(problems) + ". Move the camera path inside the domain or enlarge "
+                     "scene.padding") if problems else "",
+            numbers={"n_tets": mesh.n_tets, "build_s": time.perf_counter() - t_start,
+                     "backend": mesh.stats.get("backend")})
+        if problems:
+            self._fail_rest("build", "the camera leaves the domain")
+            return
+        # ---- frames
+        pts = mesh.points
+        surf_idx = np.unique(mesh.surface_faces)
+        min_ratio, min_sj, worst_agree, lost, cap = np.inf, np.inf, 1.0, 0, 0
+        bad_frame = None
+        agree_fail = None
+        d_lo, d_hi = lo, hi
+        for i, t in enumerate(times):
+            if i > 0:
+                pts = fields.advect(sc.field, pts, times[i - 1], t)
+            cur = mesh.with_points(pts)
+            rep = validate(cur)
+            min_ratio = min(min_ratio, rep.min_volume_ratio)
+            min_sj = min(min_sj, rep.min_scaled_jacobian)
+            if not rep.ok and bad_frame is None:
+                bad_frame = (i, t, rep)
+                break
+            sp = pts[surf_idx]
+            if (sp <= d_lo).any() or (sp >= d_hi).any():
+                bad_frame = (i, t, "swept geometry leaves the domain")
+                break
+            cam = sc.camera_at(t)
+            res = render(cur, cam, light=sc.light_at(t), shadows=False)
+            kd = KdTree.build(cur.points, cur.surface_faces)
+            kres = render(cur, cam, light=sc.light_at(t), shadows=False, accelerator=kd)
+            agree = float((res.face == kres.face).mean())
+            lost += int(res.lost)
+            cap += int(res.step_cap_hits)
+            if agree < worst_agree:
+                worst_agree = agree
+            if (agree < MIN_AGREEMENT or res.lost or res.step_cap_hits) and agree_fail is None:
+                agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
+        nums = {"frames": len(times), "min_volume_ratio": float(min_ratio),
+                "min_scaled_jacobian": float(min_sj)}
+        if bad_frame is None:
+            self.results["frames_valid"] = CheckResult(name, "frames_valid", True, numbers=nums)
+        else:
+            i, t, rep = bad_frame
+            if isinstance(rep, str):
+                msg = (f"scene {name!r}, frame {i} (t={t:.4g}): {rep}. Enlarge scene.padding "
+                       "or lower the field strength")
+            else:
+                msg = (f"scene {name!r}, frame {i} (t={t:.4g}), field "
+                       f"{type(sc.field).__name__}: {rep.n_inverted} inverted and "
+                       f"{rep.n_degenerate} degenerate tets of {rep.n_tets} "
+                       f"(min volume ratio {rep.min_volume_ratio:.3g}). Lower the field strength, "
+                       "use more frames (smaller steps), refine the mesh, or set "
+                       "policy='rebuild'")
+            self.results["frames_valid"] = CheckResult(name, "frames_valid", False, message=msg,
+                                                       numbers={**nums, "first_bad_frame": i,
+                                                                "t": float(t)})
+            self._fail_rest("frames_valid", f"frame {i} is invalid")
+            return
+        nums = {"worst_agreement": worst_agree, "lost_rays": lost, "step_cap_hits": cap}
+        if agree_fail is None:
+            self.results["walk_matches_kdtree"] = CheckResult(name, "walk_matches_kdtree", True,
+                                                              numbers=nums)
+        else:
+            i, t, agree, ls, cp = agree_fail
+            self.results["walk_matches_kdtree"] = CheckResult(
+                name, "walk_matches_kdtree", False, numbers=nums,
+                message=(f"scene {name!r}, frame {i} (t={t:.4g}): the walk agrees with the "
+                         f"kd-tree on {agree:.4%} of pixels (need {MIN_AGREEMENT:.2%}), lost rays "
+                         f"{ls}, step-cap hits {cp}. This is a bug in the walk or the mesh; "
+                         "report it with the scene"))
+        # ---- reversible
+        tol = sc.reversible_tolerance
+        if tol is None:
+            self.results["reversible"] = CheckResult(name, "reversible", True, skipped=True,
+                                                     message="the scene declares no reversible "
+                                                             "field (reversible_tolerance=None)")
+            return
+        diag = float(np.linalg.norm(hi - lo))
+        err = float(np.abs(pts[surf_idx] - mesh.points[surf_idx]).max() / diag)
+        ok = err <= tol
+        self.results["reversible"] = CheckResult(
+            name, "reversible", ok, numbers={"return_error_rel": err, "tolerance": tol},
+            message="" if ok else (f"scene {name!r}: at t1={times[-1]:.4g} the surface is "
+                                   f"{err:.3g} (relative to the domain diagonal) from its start, "
+                                   f"above the tolerance {tol:g}. Use more frames (smaller steps) "
+                                   "or check that t1 is a multiple of the field's period"))
+
+
+def check_scene(scene: Scene, frames: int | None = None, size: int | None = None):
+    """Run every check of a scene. Returns a list of CheckResult in CHECKS order."""
+    res = SceneRun(scene, frames, size).run()
+    return [res[c] for c in CHECKS]
+
+
+def format_table(results) -> str:
+    lines = [f"{'scene':<22}{'check':<22}{'result':<8}numbers / message"]
+    for r in results:
+        status = "skip" if r.skipped else ("ok" if r.ok else "FAIL")
+        nums = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                         for k, v in r.numbers.items())
+        lines.append(f"{r.scene:<22}{r.check:<22}{status:<8}{nums}")
+        if r.message and not r.ok:
+            lines.append(f"{'':<52}{r.message}")
+    return "\n".join(lines)
