@@ -189,7 +189,8 @@ def run_isolated(backend: str, vertices, faces, options, *, desc: str | None = N
                        file=sys.stderr, leave=False, mininterval=1.0,
                        disable=None if progress is None else False)
         start = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, str(worker), src, dst],
+        # cwd: fTetWild writes scratch STL files into the working directory
+        proc = subprocess.Popen([sys.executable, str(worker), src, dst], cwd=tmp,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             while True:
