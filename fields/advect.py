@@ -30,13 +30,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from .base import Field, as_points
+from .base import Field, as_points, use_parallel
 
 #: largest accepted ``|h| * |grad v|_F`` for RK4 (its stability limits are 2.79 and 2.83; at 1.0
 #: a rotation step already loses 1.4% of every volume)
 RK4_STABILITY_LIMIT = 1.0
 #: steps between two re-estimates of the Jacobian bound
-CHUNK = 8
+CHUNK = 32
 
 _METHODS = {"rk4": 4, "split": 2, "split4": 4}
 
@@ -72,19 +72,22 @@ class AdvectResult:
     method: str
 
 
-def _run(field, method, x, t, h, n):
+def _run(field, method, x, t, h, n, parallel):
     out = np.empty_like(x)
+    prog = field.program
     if method == "rk4":
-        prog = field.program
-        K.rk4_batch(prog.kinds, prog.offsets, prog.data, x, float(t), float(h), int(n), out)
+        par = use_parallel(4 * n * len(x) * len(prog.kinds), parallel)
+        run = K.rk4_batch if par else K.rk4_serial
+        run(prog.kinds, prog.offsets, prog.data, x, float(t), float(h), int(n), out)
     else:
-        prog = field.program
-        K.split_batch(prog.offsets, prog.data, x, float(h), int(n), _METHODS[method], out)
+        par = use_parallel(n * len(x) * len(prog.kinds), parallel)
+        run = K.split_batch if par else K.split_serial
+        run(prog.offsets, prog.data, x, float(h), int(n), _METHODS[method], out)
     return out
 
 
 def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5,
-           n_steps=None, return_info=False):
+           n_steps=None, return_info=False, parallel=None):
     """Move points along the field from time ``t0`` to ``t1``.
 
     Parameters
@@ -106,6 +109,9 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
         ``|h| * |grad v|`` would exceed ``RK4_STABILITY_LIMIT``.
     return_info : bool, default False
         Return an :class:`AdvectResult` instead of the points.
+    parallel : bool, optional
+        Run the kernels on all cores (default: only for batches large enough to pay
+        for a parallel launch, ``fields.base.PARALLEL_MIN_WORK`` point-evaluations).
 
     Returns
     -------
@@ -153,7 +159,7 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
         if n < 1 or n != n_steps:
             raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
         h = span / n
-        jb = field.jacobian_bound(x, t0, t1)
+        jb = field.jacobian_bound(x, t0, t1, parallel=parallel)
         if method == "rk4" and abs(h) * jb > RK4_STABILITY_LIMIT:
             need = math.ceil(abs(span) * jb / RK4_STABILITY_LIMIT)
             raise ValueError(
@@ -163,7 +169,7 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
         if max_step is not None and abs(h) > max_step * (1 + 1e-12):
             raise ValueError(f"n_steps={n} gives |h| = {abs(h):.3g} > max_step={max_step}; "
                              "give one or the other")
-        return result(_run(field, method, x, t0, h, n), n, 1, [abs(h)], jb, abs(h) * jb)
+        return result(_run(field, method, x, t0, h, n, parallel), n, 1, [abs(h)], jb, abs(h) * jb)
 
     sign = 1.0 if span > 0 else -1.0
     tiny = 1e-12
@@ -180,7 +186,7 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
             break
         window = remaining if h_prev is None else min(remaining, CHUNK * h_prev)
         for _ in range(3):  # the bound must cover at least the first step
-            jb = field.jacobian_bound(x, t, t + sign * window)
+            jb = field.jacobian_bound(x, t, t + sign * window, parallel=parallel)
             n_bound += 1
             h_cap = cfl / jb if jb > 0.0 else remaining
             if max_step is not None:
@@ -194,7 +200,7 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
         n = max(1, min(n_left, CHUNK, math.floor(window / h * (1 + tiny))))
         t_end = t1 if n == n_left else t + sign * n * h
         h_signed = (t_end - t) / n
-        x = _run(field, method, x, t, h_signed, n)
+        x = _run(field, method, x, t, h_signed, n, parallel)
         steps += n
         hs.append(abs(h_signed))
         courant = max(courant, abs(h_signed) * jb)

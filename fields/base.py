@@ -27,6 +27,16 @@ import numpy as np
 
 from . import _kernels as K
 
+#: batches with fewer point-evaluations than this run serially (a parallel launch costs more)
+PARALLEL_MIN_WORK = 100_000
+
+
+def use_parallel(work: int, parallel=None) -> bool:
+    """Whether to run a batch of ``work`` point-evaluations in parallel (None = automatic)."""
+    if parallel is None:
+        return work >= PARALLEL_MIN_WORK
+    return bool(parallel)
+
 
 # ---------------------------------------------------------------------------------- validation
 def _vec3(value, name, *, unit=False):
@@ -282,7 +292,7 @@ def _sample_jmax(term: Term, n=20000, seed=12345) -> float:
     prog = _program([t])
     v = np.empty((n, 3))
     J = np.empty((n, 3, 3))
-    K.eval_batch(prog.kinds, prog.offsets, prog.data, pts, 0.0, True, v, J)
+    K.eval_serial(prog.kinds, prog.offsets, prog.data, pts, 0.0, True, v, J)
     return 1.25 * float(np.sqrt((J ** 2).sum(axis=(1, 2))).max())
 
 
@@ -438,10 +448,11 @@ class Field:
         J = np.zeros((n, 3, 3)) if want_j else np.zeros((1, 3, 3))
         prog = self.program
         if n and len(prog.kinds):
-            K.eval_batch(prog.kinds, prog.offsets, prog.data, pts, t, want_j, v, J)
+            run = K.eval_batch if use_parallel(n * len(prog.kinds)) else K.eval_serial
+            run(prog.kinds, prog.offsets, prog.data, pts, t, want_j, v, J)
         return v, (J if want_j else None)
 
-    def jacobian_bound(self, x, t0=0.0, t1=None) -> float:
+    def jacobian_bound(self, x, t0=0.0, t1=None, *, parallel=None) -> float:
         """An estimate of ``max |J(x_i, t)|_F`` over the points and t in [t0, t1].
 
         Sum over terms of the term's largest time factor on the interval times its Jacobian
@@ -455,8 +466,9 @@ class Field:
         if not len(pts) or not len(prog.kinds):
             return 0.0
         out = np.empty(len(pts))
-        K.jacobian_bound_batch(prog.kinds, prog.offsets, prog.data, pts, float(ta), float(tb),
-                               out)
+        par = use_parallel(3 * len(pts) * len(prog.kinds), parallel)
+        run = K.jacobian_bound_batch if par else K.jacobian_bound_serial
+        run(prog.kinds, prog.offsets, prog.data, pts, float(ta), float(tb), out)
         return float(out.max())
 
     def __repr__(self):

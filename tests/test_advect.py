@@ -178,9 +178,13 @@ def test_steps_beyond_rk4_stability_are_refused():
     K.rk4_batch(prog.kinds, prog.offsets, prog.data, p, 0.0, 10.0 / 12, 12, q)
     shrink = np.linalg.norm(q[:, :2], axis=1) / np.linalg.norm(p[:, :2], axis=1)
     assert shrink.max() < 0.5
-    # ... while the smallest accepted count keeps radii within 2%
+    # ... while the smallest accepted count keeps radii within 3%, as the RK4 factor predicts
     q = fields.advect(f, p, 0.0, 10.0, n_steps=29)
-    assert np.abs(np.linalg.norm(q, axis=1) / np.linalg.norm(p, axis=1) - 1).max() < 0.02
+    theta = 2.0 * 10.0 / 29
+    amp = math.sqrt(1 - theta ** 6 / 72 + theta ** 8 / 576) ** 29
+    ratio = np.linalg.norm(q[:, :2], axis=1) / np.linalg.norm(p[:, :2], axis=1)
+    np.testing.assert_allclose(ratio, amp, rtol=1e-12)
+    assert amp > 0.97
 
 
 def test_zero_strength_leaves_points_bit_for_bit():
