@@ -3,8 +3,22 @@
 An implementation of Lagae and Dutre, "Accelerating Ray Tracing using Constrained
 Tetrahedralizations" (EGSR 2008), as a deforming-geometry animation pipeline.
 """
-from .tetmesh import FACE_VERTS, TetMesh, TetMeshError
-
 __version__ = "0.1.0"
 
-__all__ = ["FACE_VERTS", "TetMesh", "TetMeshError", "__version__"]
+from .build import (BackendCrash, BackendError, default_domain, has_tetgen,  # noqa: E402
+                    tetrahedralize)
+from .animate import animate, run_script  # noqa: E402
+from .scene import Orbit, Scene, load_scene_script, required_domain  # noqa: E402
+from .surfaces import InputError, data_path, load_surface  # noqa: E402
+from .tetmesh import FACE_VERTS, TetMesh, TetMeshError  # noqa: E402
+from .validate import (FrameStep, InvalidFrameError, InversionPolicy,  # noqa: E402
+                       InvertedMeshError, ValidationReport, Validator, advance_frame,
+                       first_zero_volume_time, validate)
+
+__all__ = ["FACE_VERTS", "BackendCrash", "BackendError", "InputError", "TetMesh",
+           "TetMeshError", "__version__", "data_path", "default_domain", "has_tetgen",
+           "load_surface", "tetrahedralize", "FrameStep", "InvalidFrameError",
+           "InversionPolicy", "InvertedMeshError", "ValidationReport", "Validator",
+           "advance_frame", "first_zero_volume_time", "validate", "Orbit", "Scene",
+           "load_scene_script", "required_domain", "animate", "run_script"]
+
