@@ -403,3 +403,39 @@ def test_solid_sphere_ramp_holds_the_inside_fixed():
 def test_bad_input_raises_value_error(make):
     with pytest.raises((ValueError, TypeError)):
         make()
+
+
+# ------------------------------------------------------------------ numba interface and bound
+def test_eval_point_callable_from_a_user_numba_kernel():
+    import numba as nb
+
+    @nb.njit
+    def user_kernel(kinds, offsets, data, pts, t, v, J):
+        w = fields.make_work()
+        res = np.empty(12)
+        for i in range(pts.shape[0]):
+            fields.eval_point(kinds, offsets, data, pts[i, 0], pts[i, 1], pts[i, 2], t, True,
+                              res, w)
+            for a in range(3):
+                v[i, a] = res[a]
+                for b in range(3):
+                    J[i, a, b] = res[3 + 3 * a + b]
+
+    f = fields.Twist() + fields.CurlNoise(seed=5) - 0.5 * fields.LeVeque()
+    x = _cube(100)
+    v = np.empty((100, 3))
+    J = np.empty((100, 3, 3))
+    prog = f.program
+    user_kernel(prog.kinds, prog.offsets, prog.data, x, 0.4, v, J)
+    np.testing.assert_array_equal(v, f.velocity(x, 0.4))
+    np.testing.assert_array_equal(J, f.jacobian(x, 0.4))
+
+
+def test_jacobian_bound_bounds_the_jacobian_at_the_points():
+    f = (fields.Twist(strength=2.0) + fields.ABC(strength=0.5).modulated(fields.Sine(1.0))
+         - fields.Bend(center=(0.3, 0, 0)))
+    x = _cube(300, 1.0)
+    b = f.jacobian_bound(x, 0.1, 0.6)
+    worst = max(np.linalg.norm(f.jacobian(x, t), axis=(1, 2)).max()
+                for t in np.linspace(0.1, 0.6, 11))
+    assert worst <= b <= 3 * worst
