@@ -162,6 +162,7 @@ def main(argv=None):
           "steps / frame | max abs dV/V, frame 1 | max abs dV/V before inversion | "
           "first inversion: t (tets) | most inverted | inverted at t_end |")
     print("|---|---|---|---|---|---|---|---|---|---|")
+    results = {}
     for name, setup, field, method in rows:
         if only and name not in only and name.split(" ")[0] not in only:
             continue
@@ -169,11 +170,21 @@ def main(argv=None):
             field = fields.LeVeque(center=c, radius=cube, period=args.t_end)
             setup = f"cube half side {cube:.1f} around c, strength 1, period T = {args.t_end}"
         r = run_field(field, method, pts, tets, times)
+        results[(name, method)] = r
         first = "none" if r["first"] is None else f"{r['first'][0]:.3g} ({r['first'][1]})"
         print(f"| {name} | {setup} | {method} | {r['ms']:.1f} | {r['steps']:.0f} | "
               f"{r['drift1']:.1e} | {'-' if r['drift'] is None else format(r['drift'], '.1e')} | "
               f"{first} | {r['inverted_max']} | "
               f"{r['inverted_end']} |", flush=True)
+    a, b = results.get(("abc (no ramp)", "split4")), results.get(("abc (no ramp)", "rk4"))
+    if a and b:
+        print(f"\nABC, same field and steps: split4 / rk4 time per frame = "
+              f"{a['ms'] / b['ms']:.2f}")
+    rot = results.get(("rotation", "rk4"))
+    if rot:
+        print("time per frame relative to the rotation: " + ", ".join(
+            f"{k[0]}{'/' + k[1] if k[1] != 'rk4' else ''} {v['ms'] / rot['ms']:.1f}"
+            for k, v in results.items() if k != ("rotation", "rk4")))
     return 0
 
 

@@ -32,8 +32,9 @@ import numpy as np
 from . import _kernels as K
 from .base import Field, as_points, use_parallel
 
-#: largest accepted ``|h| * |grad v|_F`` for RK4 (its stability limits are 2.79 and 2.83; at 1.0
-#: a rotation step already loses 1.4% of every volume)
+#: largest accepted ``|h| * |grad v|_F`` for RK4. Its stability limits are 2.79 and 2.83; for a
+#: rotation (``|J|_F = sqrt 2 omega``) 1.0 is ``theta = 0.71``, a volume loss of 0.17% per step,
+#: while ``theta = 1.67`` (stable) already loses 19% per step.
 RK4_STABILITY_LIMIT = 1.0
 #: steps between two re-estimates of the Jacobian bound
 CHUNK = 32
