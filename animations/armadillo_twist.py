@@ -14,8 +14,8 @@ CENTER = (0.0, 21.5, 0.0)   # the Armadillo's bounding-box centre (y up)
 
 
 def scene() -> dt.Scene:
-    twist = fields.Twist(axis=(0, 1, 0), center=CENTER, radius=110.0, inner_radius=80.0,
-                         strength=1.2)
+    twist = fields.Twist(axis=(0, 1, 0), center=CENTER, radius=300.0, inner_radius=200.0,
+                         strength=1.0)
     return dt.Scene(
         name="armadillo_twist",
         surfaces=["armadillo.off"],
