@@ -755,20 +755,15 @@ def _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, lo, hi, k, w):
             t = t0 + s * h
             # one call site for the four stages keeps a single inlined copy of the evaluator
             for st in range(4):
-                if st == 0:
-                    a = 0.0
-                    ts = t
-                    prev = 0
-                elif st == 3:
-                    a = h
-                    ts = t + h
-                    prev = 2
+                if st == 0:  # (k is not read: 0 * garbage could be NaN)
+                    y0, y1, y2, ts = x0, x1, x2, t
                 else:
-                    a = hh
-                    ts = t + hh
-                    prev = st - 1
-                eval_point(kinds, offsets, data, x0 + a * k[prev, 0], x1 + a * k[prev, 1],
-                           x2 + a * k[prev, 2], ts, False, k[st], w)
+                    a = h if st == 3 else hh
+                    y0 = x0 + a * k[st - 1, 0]
+                    y1 = x1 + a * k[st - 1, 1]
+                    y2 = x2 + a * k[st - 1, 2]
+                    ts = t + a
+                eval_point(kinds, offsets, data, y0, y1, y2, ts, False, k[st], w)
             # an increment of exactly 0 is skipped: fixed points (and signed zeros) stay bit
             # for bit
             inc = h6 * ((k[0, 0] + k[3, 0]) + 2.0 * (k[1, 0] + k[2, 0]))
@@ -850,14 +845,14 @@ def rk4_batch(kinds, offsets, data, pts, t0, h, n_steps, out):
     nb_ = max(1, min(n, _BLOCKS))
     for b in nb.prange(nb_):
         _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, b * n // nb_,
-                   (b + 1) * n // nb_, np.empty((4, 12)), make_work())
+                   (b + 1) * n // nb_, np.zeros((4, 12)), make_work())
 
 
 @nb.njit(cache=True, error_model="numpy")
 def rk4_serial(kinds, offsets, data, pts, t0, h, n_steps, out):
     """Serial :func:`rk4_batch`."""
     _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, 0, pts.shape[0],
-               np.empty((4, 12)), make_work())
+               np.zeros((4, 12)), make_work())
 
 
 # ---------------------------------------------------------------------------------- splitting

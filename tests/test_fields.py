@@ -439,3 +439,16 @@ def test_jacobian_bound_bounds_the_jacobian_at_the_points():
     worst = max(np.linalg.norm(f.jacobian(x, t), axis=(1, 2)).max()
                 for t in np.linspace(0.1, 0.6, 11))
     assert worst <= b <= 3 * worst
+
+
+@pytest.mark.parametrize("cls", [fields.Rotation, fields.Translate, fields.Spin, fields.Twist,
+                                 fields.Bend, fields.LeVeque, fields.ABC, fields.TaylorGreen,
+                                 fields.CurlNoise])
+def test_defaults_act_on_the_unit_region(cls):
+    f = cls()
+    inside = _cube(500, 0.9)
+    v = f.velocity(inside, 0.1)
+    assert np.isfinite(v).all() and np.abs(v).max() > 1e-2
+    if cls not in (fields.Rotation, fields.ABC, fields.TaylorGreen):  # compact by default
+        far = np.array([[1.0, 1.0, 1.0], [-1.0, 1.0, -1.0], [2.0, 0.0, 0.0], [0.0, 0.0, -1.5]])
+        assert not f.velocity(far, 0.1).any()
