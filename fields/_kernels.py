@@ -28,7 +28,7 @@ The public entry points for other numba code are :func:`make_work` and :func:`ev
 Performance notes: the per-point functions are compiled with ``error_model="numpy"`` and
 without reference counting (``_nrt=False``: they never allocate and take only arrays owned by
 the caller), and they share one flat scratch array addressed by index. With reference counting
-on, the atomic increments and decrements on every array argument of every helper call cost
+on, the atomic increments and decrements on every array argument of every inner call cost
 five times the arithmetic of a whole evaluation.
 """
 from __future__ import annotations
@@ -172,7 +172,7 @@ def make_work():
     return np.zeros(W_SIZE)
 
 
-# ---------------------------------------------------------------------------------- helpers
+# ---------------------------------------------------------------------------------- building blocks
 @_kernel("void(A, i8, i8)")
 def _clear(w, start, n):
     for i in range(start, start + n):

@@ -74,9 +74,9 @@ def frame_from_axis(axis) -> np.ndarray:
     The identity for ``axis = (0, 0, 1)``.
     """
     a = _vec3(axis, "axis", unit=True)
-    helper = np.zeros(3)
-    helper[int(np.argmin(np.abs(a)))] = 1.0
-    r0 = helper - helper.dot(a) * a
+    seed = np.zeros(3)
+    seed[int(np.argmin(np.abs(a)))] = 1.0
+    r0 = seed - seed.dot(a) * a
     r0 /= np.linalg.norm(r0)
     r1 = np.cross(a, r0)
     return np.array([r0, r1, a])
