@@ -20,6 +20,7 @@ def scene() -> dt.Scene:
         frames=40, t0=0.0, t1=2.0,
         width=384, height=384, fov_deg=45.0,
         reversible_tolerance=1e-6,
+        build={"backend": "ftetwild"},
         check_frames=5, check_size=40,
     )
 

@@ -45,6 +45,8 @@ DEFAULT_DOMAIN_PADDING = 0.25
 #: generator", ACM TOMS 41, 2015).
 TETGEN_MINRATIO = 2.0
 TETGEN_MINDIHEDRAL = 0.0
+#: Passes of sliver-removing smoothing of TetGen's Steiner points (0 = off); see _smooth.py.
+TETGEN_SMOOTH_PASSES = 6
 
 #: fTetWild defaults, relative to the SURFACE's bounding-box diagonal (not the domain's).
 #: Chosen from the measurements in docs/build_options.md.
@@ -52,13 +54,16 @@ FTETWILD_DEFAULTS = {
     "epsilon": 2e-3,
     "edge_length": 0.1,
     "optimize": True,
-    "num_opt_iter": 10,
-    "stop_energy": 20.0,
-    "coarsen": True,
+    "num_opt_iter": 20,
+    "stop_energy": 10.0,
+    "coarsen": False,
     "simplify": True,
 }
 
 BACKENDS = ("auto", "tetgen", "ftetwild")
+
+#: Bumped whenever a change of the build code changes its output (invalidates the cache).
+_CACHE_FORMAT = 3
 
 
 class BackendError(RuntimeError):
@@ -275,8 +280,10 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
     minratio = float(options.get("minratio", TETGEN_MINRATIO))
     mindihedral = float(options.get("mindihedral", TETGEN_MINDIHEDRAL))
     switches = options.get("switches")
+    max_edge = options.get("max_edge")
+    vol = "" if max_edge is None else f"a{float(max_edge) ** 3 / (6 * 2 ** 0.5):.6g}"
     if switches is None:
-        switches = f"pq{minratio:g}/{mindihedral:g}YQ" if quality else "pYQ"
+        switches = f"pq{minratio:g}/{mindihedral:g}{vol}YQ" if quality else "pYQ"
     for s in surfaces:
         if not s.closed:
             raise InputError(f"surface {s.name!r} is open or inconsistently oriented; the tetgen "
@@ -296,10 +303,20 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
         raise BackendError(f"tetgen kept {n_found} of {int(scene.sum())} input triangles as tet "
                            "faces; the surface was not preserved. Use backend='ftetwild'")
     labels = _flood_fill_labels(prelim, surfaces)
+    extra = {}
+    n_smooth = int(options.get("smooth_passes", TETGEN_SMOOTH_PASSES))
+    if n_smooth > 0:
+        from ._smooth import smooth_free_vertices
+
+        fixed = np.zeros(len(points), dtype=bool)
+        fixed[:len(verts)] = True  # surface and box vertices: the PLC
+        points, n_moves = smooth_free_vertices(points, prelim.tets, fixed, n_passes=n_smooth)
+        extra["smooth_moves"] = n_moves
     mesh = TetMesh.from_tets(points, tets, labels, constrained_faces=faces[scene],
                              constrained_ids=ids[scene])
-    return mesh, {"switches": switches, "surface_error": {"hausdorff_rel": 0.0, "mean_rel": 0.0,
-                                                          "exact": True}}
+    extra.update({"switches": switches, "surface_error": {"hausdorff_rel": 0.0, "mean_rel": 0.0,
+                                                          "exact": True}})
+    return mesh, extra
 
 
 def ftetwild_kwargs(surfaces, domain, options) -> dict:
@@ -352,7 +369,10 @@ def default_cache_dir() -> Path:
 
 def _cache_key(surfaces, domain, backend, options) -> str:
     h = hashlib.sha256()
+    defaults = {"tetgen": [TETGEN_MINRATIO, TETGEN_MINDIHEDRAL, TETGEN_SMOOTH_PASSES],
+                "ftetwild": FTETWILD_DEFAULTS, "format": _CACHE_FORMAT}
     h.update(json.dumps({"v": __version__, "backend": backend, "options": options,
+                         "defaults": defaults,
                          "domain": np.asarray(domain).tolist()}, sort_keys=True,
                         default=str).encode())
     for s in surfaces:
