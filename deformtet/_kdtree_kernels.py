@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+from numba.types import Tuple, b1, f8, i1, i4, i8, void
 
 from ._raytri import _hit_t, _prepare_ray
 
@@ -44,7 +45,8 @@ _CHUNK = 64
 # small helpers
 
 
-@njit(cache=True)
+@njit([f8[::1](f8[::1], i8), i1[::1](i1[::1], i8), i4[::1](i4[::1], i8), i8[::1](i8[::1], i8),
+       b1[::1](b1[::1], i8)], cache=True)
 def _grow1(a, need):
     if need <= a.shape[0]:
         return a
@@ -54,7 +56,7 @@ def _grow1(a, need):
     return b
 
 
-@njit(cache=True)
+@njit([f8[:, ::1](f8[:, ::1], i8)], cache=True)
 def _grow2(a, need):
     if need <= a.shape[0]:
         return a
@@ -64,7 +66,7 @@ def _grow2(a, need):
     return b
 
 
-@njit(cache=True, inline="always")
+@njit([f8(f8[::1], f8[::1])], cache=True)
 def _area(lo, hi):
     ex = hi[0] - lo[0]
     ey = hi[1] - lo[1]
@@ -72,7 +74,7 @@ def _area(lo, hi):
     return 2.0 * (ex * ey + ey * ez + ez * ex)
 
 
-@njit(cache=True, inline="always")
+@njit([f8(f8[::1], f8[::1], i8, f8, i8, i8, f8, f8, f8, f8)], cache=True)
 def _sah(lo, hi, k, p, nl, nr, inv_sa, kt, ki, lam):
     k1 = k + 1
     if k1 == 3:
@@ -92,64 +94,13 @@ def _sah(lo, hi, k, p, nl, nr, inv_sa, kt, ki, lam):
     return c
 
 
-@njit(cache=True, inline="always")
+@njit([b1(f8, i1, f8, i1)], cache=True)
 def _less(pa, ta, pb, tb):
     return pa < pb or (pa == pb and ta < tb)
 
 
-@njit(cache=True)
-def _sort_events(pos, typ, tri, s, n):
-    """Sort pos/typ/tri[s:s+n] in place by (pos, typ)."""
-    if n < 2:
-        return
-    if n <= 24:  # insertion sort
-        for i in range(s + 1, s + n):
-            p = pos[i]
-            t = typ[i]
-            r = tri[i]
-            j = i - 1
-            while j >= s and _less(p, t, pos[j], typ[j]):
-                pos[j + 1] = pos[j]
-                typ[j + 1] = typ[j]
-                tri[j + 1] = tri[j]
-                j -= 1
-            pos[j + 1] = p
-            typ[j + 1] = t
-            tri[j + 1] = r
-        return
-    order = np.argsort(pos[s:s + n])
-    sp = pos[s:s + n][order]
-    st = typ[s:s + n][order]
-    sr = tri[s:s + n][order]
-    # order runs of equal position by type (end < planar < start), stably
-    i = 0
-    while i < n:
-        j = i + 1
-        while j < n and sp[j] == sp[i]:
-            j += 1
-        if j - i > 1:
-            mixed = False
-            for q in range(i + 1, j):
-                if st[q] != st[i]:
-                    mixed = True
-                    break
-            if mixed:
-                rt = st[i:j].copy()
-                rr = sr[i:j].copy()
-                w = i
-                for want in range(3):
-                    for q in range(j - i):
-                        if rt[q] == want:
-                            st[w] = want
-                            sr[w] = rr[q]
-                            w += 1
-        i = j
-    pos[s:s + n] = sp
-    typ[s:s + n] = st
-    tri[s:s + n] = sr
-
-
-@njit(cache=True)
+@njit([void(f8[::1], i1[::1], i4[::1], i8, i8, f8[::1], i1[::1], i4[::1], i8, i8,
+             f8[::1], i1[::1], i4[::1], i8)], cache=True)
 def _merge(pa, ta, ra, sa, na, pb, tb, rb, sb, nb, po, to, ro, so):
     """Merge two (pos, typ)-sorted runs into po/to/ro[so:so+na+nb]."""
     i = 0
@@ -181,7 +132,54 @@ def _merge(pa, ta, ra, sa, na, pb, tb, rb, sb, nb, po, to, ro, so):
         w += 1
 
 
-@njit(cache=True)
+@njit([void(f8[::1], i1[::1], i4[::1], i8, i8)], cache=True)
+def _sort_events(pos, typ, tri, s, n):
+    """Sort pos/typ/tri[s:s+n] in place by (pos, typ): insertion sort of runs of 16, then a
+    bottom-up merge sort through scratch arrays (stable)."""
+    if n < 2:
+        return
+    run = 16
+    for r0 in range(s, s + n, run):
+        r1 = min(r0 + run, s + n)
+        for i in range(r0 + 1, r1):
+            p = pos[i]
+            t = typ[i]
+            x = tri[i]
+            j = i - 1
+            while j >= r0 and _less(p, t, pos[j], typ[j]):
+                pos[j + 1] = pos[j]
+                typ[j + 1] = typ[j]
+                tri[j + 1] = tri[j]
+                j -= 1
+            pos[j + 1] = p
+            typ[j + 1] = t
+            tri[j + 1] = x
+    if n <= run:
+        return
+    bp = np.empty(n)
+    bt = np.empty(n, dtype=np.int8)
+    br = np.empty(n, dtype=np.int32)
+    width = run
+    in_main = True
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            if in_main:
+                _merge(pos, typ, tri, s + lo, mid - lo, pos, typ, tri, s + mid, hi - mid,
+                       bp, bt, br, lo)
+            else:
+                _merge(bp, bt, br, lo, mid - lo, bp, bt, br, mid, hi - mid,
+                       pos, typ, tri, s + lo)
+        in_main = not in_main
+        width *= 2
+    if not in_main:
+        pos[s:s + n] = bp
+        typ[s:s + n] = bt
+        tri[s:s + n] = br
+
+
+@njit([b1(f8[:, ::1], i8, f8[::1], f8[::1], f8, f8[:, :, ::1], f8[::1], f8[::1])], cache=True)
 def _clip_bbox(tv, t, lo, hi, eps, poly, out_lo, out_hi):
     """Bounding box of triangle ``t`` clipped to the box [lo - eps, hi + eps], clamped to
     [lo, hi]. Returns False when nothing of the triangle is left (Sutherland-Hodgman)."""
@@ -248,7 +246,8 @@ def _clip_bbox(tv, t, lo, hi, eps, poly, out_lo, out_hi):
     return True
 
 
-@njit(cache=True)
+@njit([b1(f8[:, ::1], i8, f8[:, ::1], f8[:, ::1], b1, f8[::1], f8[::1], f8, f8[:, :, ::1],
+           f8[::1], f8[::1])], cache=True)
 def _child_bbox(tv, t, tlo, thi, clip, lo, hi, eps, poly, out_lo, out_hi):
     """Bounding box of triangle ``t`` inside the voxel [lo, hi] (clipped or clamped)."""
     if clip:
@@ -263,7 +262,7 @@ def _child_bbox(tv, t, tlo, thi, clip, lo, hi, eps, poly, out_lo, out_hi):
     return True
 
 
-@njit(cache=True)
+@njit([void(f8[::1], i1[::1], i8, i8, i8, i8, f8[::1], f8[::1], f8, f8, f8, f8, f8[::1])], cache=True)
 def _sweep_axis(pos, typ, s, n, ntri, k, lo, hi, inv_sa, kt, ki, lam, best):
     """Evaluate every candidate plane of one axis; update best = [cost, axis, pos, left]."""
     if hi[k] <= lo[k]:
@@ -311,7 +310,7 @@ def _sweep_axis(pos, typ, s, n, ntri, k, lo, hi, inv_sa, kt, ki, lam, best):
 # node storage
 
 
-@njit(cache=True)
+@njit([Tuple((f8[::1], i8[::1], i4[::1]))(f8[::1], i8[::1], i4[::1], i8)], cache=True)
 def _new_node(split, info, count, n_nodes):
     split = _grow1(split, n_nodes + 1)
     info = _grow1(info, n_nodes + 1)

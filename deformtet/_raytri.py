@@ -8,7 +8,10 @@ gives the same edge value (up to sign) in both triangles, because it is computed
 transformed vertex coordinates with the same operations; so a ray can never slip through the
 crack between two triangles, and a ray through a shared edge or vertex hits at least one of them.
 The test is two-sided (no back-face culling). Everything is evaluated in float64; the paper's
-double-precision fallback for exactly-zero edge values is therefore not needed.
+double-precision fallback for exactly-zero edge values is therefore not needed. One addition:
+when the determinant U + V + W is within the rounding error of the products that form U, V, W,
+the ray lies in the triangle's plane up to roundoff and the test reports a miss (otherwise
+rounding noise in a coplanar configuration gives a nonzero determinant and an arbitrary t).
 
 Conventions: directions need not be unit for the test itself, but the package's rays have unit
 directions, so ``t`` is a distance. A hit requires ``0 < t < t_best``; a miss is ``inf``.
@@ -17,11 +20,17 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+from numba.types import Tuple, f8, i8
 
 _CHUNK = 64
+#: A hit is rejected as "ray parallel to the plane" when |U + V + W| is below this multiple of
+#: the magnitudes of the six products that form U, V, W (16 units of float64 roundoff): their
+#: rounding error bound, so det has no reliable sign (Woop et al. fall back to double precision
+#: there; in double precision already, the configuration is coplanar up to roundoff).
+_PARALLEL_REL = 16.0 * 2.0**-52
 
 
-@njit(cache=True, inline="always")
+@njit([Tuple((i8, i8, i8, f8, f8, f8))(f8, f8, f8)], cache=True)
 def _prepare_ray(dx, dy, dz):
     """Per-ray constants of the watertight test: permutation (kx, ky, kz) and shear (sx, sy, sz)."""
     ax = abs(dx)
@@ -58,7 +67,7 @@ def _prepare_ray(dx, dy, dz):
     return kx, ky, kz, sx, sy, sz
 
 
-@njit(cache=True, inline="always")
+@njit([f8(f8, f8, f8, i8, i8, i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)], cache=True)
 def _hit_t(ox, oy, oz, kx, ky, kz, sx, sy, sz,
            ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, t_best):
     """Distance to the triangle (a, b, c) if ``0 < t < t_best``, else ``inf``."""
@@ -80,7 +89,10 @@ def _hit_t(ox, oy, oz, kx, ky, kz, sx, sy, sz,
     if (U < 0.0 or V < 0.0 or W < 0.0) and (U > 0.0 or V > 0.0 or W > 0.0):
         return np.inf
     det = U + V + W
-    if det == 0.0:
+    # a ray (numerically) parallel to the triangle's plane: det is rounding noise, t garbage
+    mag = (abs(Cx * By) + abs(Cy * Bx) + abs(Ax * Cy) + abs(Ay * Cx)
+           + abs(Bx * Ay) + abs(By * Ax))
+    if abs(det) <= _PARALLEL_REL * mag:
         return np.inf
     T = U * (sz * akz) + V * (sz * bkz) + W * (sz * ckz)
     if det < 0.0:
@@ -92,7 +104,7 @@ def _hit_t(ox, oy, oz, kx, ky, kz, sx, sy, sz,
     return T / det
 
 
-@njit(cache=True, inline="always")
+@njit([f8(f8, f8, f8, i8, i8, i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)], cache=True)
 def _plane_t(ox, oy, oz, kx, ky, kz, sx, sy, sz,
              ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_):
     """Signed distance to the triangle's plane from the same edge functions (nan if parallel)."""
