@@ -67,7 +67,8 @@ def _prepare_ray(dx, dy, dz):
     return kx, ky, kz, sx, sy, sz
 
 
-@njit([f8(f8, f8, f8, i8, i8, i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)], cache=True)
+@njit([f8(f8, f8, f8, i8, i8, i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)],
+      cache=True)
 def _hit_t(ox, oy, oz, kx, ky, kz, sx, sy, sz,
            ax_, ay_, az_, bx_, by_, bz_, cx_, cy_, cz_, t_best):
     """Distance to the triangle (a, b, c) if ``0 < t < t_best``, else ``inf``."""
@@ -98,10 +99,13 @@ def _hit_t(ox, oy, oz, kx, ky, kz, sx, sy, sz,
     if det < 0.0:
         T = -T
         det = -det
-    # 0 < t < t_best, without dividing first (t_best may be inf)
-    if T <= 0.0 or T >= t_best * det:
+    if T <= 0.0:
         return np.inf
-    return T / det
+    # compare the rounded t itself, so that the closest hit does not depend on test order
+    t = T / det
+    if t >= t_best:
+        return np.inf
+    return t
 
 
 @njit([f8(f8, f8, f8, i8, i8, i8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8, f8)], cache=True)
@@ -194,6 +198,24 @@ def _face_distance_kernel(vertices, faces, origins, directions, face, out_t, out
             out_inside[r] = False
 
 
+@njit([i8(f8[:, ::1], f8[:, ::1])], cache=True)
+def _check_rays(origins, directions):
+    """0 if all rays are valid, 1 for a non-finite value, 2 for a zero direction."""
+    for r in range(origins.shape[0]):
+        for c in range(3):
+            x = origins[r, c]
+            if not (x - x == 0.0):  # nan or inf
+                return 1
+        dx = directions[r, 0]
+        dy = directions[r, 1]
+        dz = directions[r, 2]
+        if not (dx - dx == 0.0 and dy - dy == 0.0 and dz - dz == 0.0):
+            return 1
+        if dx == 0.0 and dy == 0.0 and dz == 0.0:
+            return 2
+    return 0
+
+
 # ----------------------------------------------------------------------------------------------
 # Python layer
 
@@ -219,9 +241,10 @@ def as_rays(origins, directions, t_max=None):
         raise ValueError(f"origins must have shape (r, 3), got {o.shape}; reshape to (-1, 3)")
     if d.shape != o.shape:
         raise ValueError(f"directions must have the same shape as origins {o.shape}, got {d.shape}")
-    if not (np.isfinite(o).all() and np.isfinite(d).all()):
+    bad = _check_rays(o, d)
+    if bad == 1:
         raise ValueError("origins and directions must be finite; drop or fix the NaN/inf rays")
-    if len(d) and not (np.abs(d).max(axis=1) > 0).all():
+    if bad == 2:
         raise ValueError("every direction must be nonzero; normalize the directions first")
     if t_max is None:
         tm = np.full(len(o), np.inf)

@@ -35,6 +35,11 @@ _EMBREE_MISS_T = 1e37   # embreex's tfar for a miss (and the t_max it uses when 
 _MIN_RAYS_PER_THREAD = 4096
 
 
+def has_embree() -> bool:
+    """True when embreex (the ``embree`` extra) is importable."""
+    return HAS_EMBREE
+
+
 def _require_embree():
     if not HAS_EMBREE:
         raise ImportError(

@@ -44,7 +44,9 @@ class KdTreeStats:
 
     ``sah_cost`` is the SAH cost of the whole tree under the build's constants, normalised by the
     root's surface area: sum over interior nodes of K_T * SA(node) / SA(root) plus sum over
-    leaves of K_I * N(leaf) * SA(leaf) / SA(root).
+    leaves of K_I * N(leaf) * SA(leaf) / SA(root). ``work`` is the builder's work measure: the
+    sum over all nodes of the events swept ("sah") or triangle records binned or swept
+    ("binned"). ``n_depth_limited`` counts leaves made only because the depth guard was reached.
     """
 
     n_triangles: int
@@ -56,6 +58,7 @@ class KdTreeStats:
     depth_limit: int
     n_depth_limited: int
     sah_cost: float
+    work: int
     build_seconds: float
     method: str
     clip: bool
@@ -104,7 +107,7 @@ class KdTree:
     Build with :meth:`KdTree.build`; the constructor is internal.
     """
 
-    def __init__(self, vertices, faces, tri_verts, split, info, count, leaf_tris, lo, hi,
+    def __init__(self, vertices, faces, tri_verts, split, info, count, nodes, leaf_tris, lo, hi,
                  stats: KdTreeStats):
         self.vertices = vertices
         self.faces = faces
@@ -113,6 +116,8 @@ class KdTree:
         self._info = info
         self._count = count
         self._leaf_tris = leaf_tris
+        self._nodes = nodes
+        self._nodes_f = nodes.view(np.float64)
         self._lo = lo
         self._hi = hi
         self.stats = stats
@@ -183,13 +188,14 @@ class KdTree:
                                    float(intersection_cost), float(empty_space_factor),
                                    depth_limit, eps, int(n_bins), int(exact_below))
         split, info, count, leaf_tris, lo, hi, st = out
+        nodes = _k.pack_nodes(split, info, count)
         seconds = time.perf_counter() - t0
         stats = KdTreeStats(
             n_triangles=len(f), n_nodes=int(st[0]), n_leaves=int(st[1]),
             n_empty_leaves=int(st[2]), n_references=int(st[3]), max_depth=int(st[4]),
             depth_limit=depth_limit, n_depth_limited=int(st[6]), sah_cost=float(st[5]),
-            build_seconds=seconds, method=method, clip=bool(clip))
-        return cls(v, f, tv, split, info, count, leaf_tris, lo, hi, stats)
+            work=int(st[7]), build_seconds=seconds, method=method, clip=bool(clip))
+        return cls(v, f, tv, split, info, count, nodes, leaf_tris, lo, hi, stats)
 
     # ------------------------------------------------------------------------------------------
     @property
@@ -228,8 +234,8 @@ class KdTree:
         face = np.empty(n, dtype=np.int64)
         nodes = np.empty(n, dtype=np.int32)
         tests = np.empty(n, dtype=np.int32)
-        _k._trace(self._split, self._info, self._count, self._leaf_tris, self._tv, self._lo,
-                  self._hi, self._eps, self.stats.max_depth + 2, o, d, tm, t, face, nodes, tests)
+        _k._trace(self._nodes, self._nodes_f, self._leaf_tris, self._tv, self._lo, self._hi,
+                  self._eps, self.stats.max_depth + 2, o, d, tm, t, face, nodes, tests)
         if return_stats:
             return t, face, TraversalCounters(nodes, tests)
         return t, face

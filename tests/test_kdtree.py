@@ -386,3 +386,38 @@ def test_kdtree_elephant_equals_brute_force_on_a_subset(method):
     tk, fk = tree.intersect(o, d)
     assert (face >= 0).mean() > 0.3
     assert_same_hits(m.vertices, m.faces, o, d, t, face, tk, fk)
+
+
+def test_binned_with_exact_sweep_everywhere_is_the_sah_tree():
+    """Two implementations of the exact sweep (events kept sorted vs sorted per node) agree."""
+    rng = np.random.default_rng(11)
+    v, f = jittered_sphere(rng, subdiv=3)
+    for clip in (False, True):
+        a = KdTree.build(v, f, method="sah", clip=clip)
+        b = KdTree.build(v, f, method="binned", clip=clip, exact_below=10**9)
+        np.testing.assert_array_equal(a._nodes, b._nodes)
+        for n in np.flatnonzero((a._info & 3) == 3):
+            off, cnt = a._info[n] >> 2, a._count[n]
+            np.testing.assert_array_equal(np.sort(a._leaf_tris[off:off + cnt]),
+                                          np.sort(b._leaf_tris[off:off + cnt]))
+
+
+@pytest.mark.parametrize("method,clip", BUILDS)
+def test_ray_origins_on_split_planes(method, clip):
+    """Origins exactly on split planes of the tree, moving away from them or along them."""
+    rng = np.random.default_rng(12)
+    v, f = jittered_sphere(rng, subdiv=2)
+    tree = KdTree.build(v, f, method=method, clip=clip)
+    interior = np.flatnonzero((tree._info & 3) != 3)
+    pick = rng.choice(interior, 1500)
+    axis = tree._info[pick] & 3
+    o = rng.uniform(-1.2, 1.2, (len(pick), 3))
+    o[np.arange(len(pick)), axis] = tree._split[pick]
+    d = unit(rng.normal(size=(len(pick), 3)))
+    along = rng.random(len(pick)) < 0.3  # a third of them inside the plane
+    d[along, axis[along]] = 0.0
+    d = unit(d)
+    t, face = brute_force_intersect(v, f, o, d)
+    tk, fk = tree.intersect(o, d)
+    assert (face >= 0).mean() > 0.3
+    assert_same_hits(v, f, o, d, t, face, tk, fk)
