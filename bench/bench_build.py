@@ -27,6 +27,7 @@ def main(argv=None):
     ap.add_argument("--meshes", nargs="+", default=["elephant.off", "armadillo.off"])
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--timeout", type=float, default=900.0, help="seconds per mesher run")
     args = ap.parse_args(argv)
     rows = []
     print(f"{'mesh':<24} {'config':<15} {'path':<9} {'build s':>8} {'n_tets':>9} "
@@ -38,7 +39,8 @@ def main(argv=None):
                 continue
             t = time.perf_counter()
             try:
-                m = dt.tetrahedralize(name, cache=False, progress=True, **kw)
+                m = dt.tetrahedralize(name, cache=False, progress=True, timeout=args.timeout,
+                                      **kw)
             except (dt.BackendError, dt.InputError) as exc:
                 print(f"{name:<24} {cfg:<15} refused: {str(exc)[:90]}")
                 rows.append({"mesh": name, "config": cfg, "error": str(exc)})

@@ -234,9 +234,14 @@ def run_isolated(backend: str, vertices, faces, options, *, desc: str | None = N
             return {k: z[k] for k in z.files}
 
 
+#: Per-build time limit in seconds (None: no limit); set by tetrahedralize(timeout=...).
+_TIMEOUT = {"seconds": None}
+
+
 def _run(backend, vertices, faces, options, isolate, progress, desc):
     if isolate:
-        return run_isolated(backend, vertices, faces, options, progress=progress, desc=desc)
+        return run_isolated(backend, vertices, faces, options, progress=progress, desc=desc,
+                            timeout=_TIMEOUT["seconds"])
     from ._backend_worker import RUNNERS
 
     try:
@@ -434,7 +439,8 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
         tetgen: ``minratio``, ``mindihedral``, ``switches``. ftetwild: ``epsilon`` (envelope,
         relative to the surfaces' bbox diagonal), ``edge_length`` (target, relative likewise),
         ``optimize``, ``num_opt_iter``, ``stop_energy``, ``coarsen``, ``simplify``,
-        ``num_threads``. auto: ``repair`` (default True).
+        ``num_threads``. auto: ``repair`` (default True). Any backend: ``timeout`` (seconds per
+        mesher run; a run past it is killed and reported as a BackendError).
 
     Returns
     -------
@@ -456,6 +462,7 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
         raise InputError("backend='tetgen' needs the optional TetGen package: "
                          "pip install 'deformtet[tetgen]' (or use backend='ftetwild')")
     repair = bool(options.pop("repair", backend == "auto"))
+    timeout = options.pop("timeout", None)
     from .robust import prepare_surfaces
 
     surfs, repairs = prepare_surfaces(surfaces, repair=repair)
@@ -472,6 +479,7 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
 
     start = time.perf_counter()
     opts = {"quality": bool(quality), **options}
+    _TIMEOUT["seconds"] = None if timeout is None else float(timeout)
     if backend == "auto":
         from .robust import build_auto
 
