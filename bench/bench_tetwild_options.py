@@ -756,7 +756,7 @@ def reanalyse(jsonl_in, keep, n_samples, jsonl_out=None, pad_rel=DEFAULT_PAD_REL
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
-                    help="elephant only, the 'quick' plan, 60 s timeout")
+                    help="elephant only, the 'quick' plan, 120 CPU s per build")
     ap.add_argument("--mesh", nargs="+", default=["elephant", "bull"])
     ap.add_argument("--plan", default="sweep", choices=sorted(PLANS))
     ap.add_argument("--only", nargs="*", help="run only configurations with these names")
@@ -780,7 +780,8 @@ def main(argv=None):
         reanalyse(a.reanalyse, a.keep, a.samples, a.jsonl, a.pad)
         return 0
     if a.quick:
-        a.mesh, a.plan, a.timeout = ["elephant"], "quick", min(a.timeout, 60.0)
+        a.mesh, a.plan = ["elephant"], "quick"
+        a.cpu_timeout = a.cpu_timeout or 120.0
     configs = PLANS[a.plan]
     if a.only:
         configs = [c for c in configs if c.name in a.only]
