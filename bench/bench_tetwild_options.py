@@ -23,7 +23,7 @@ surface diagonal and converted: ``epsilon = eps_rel_surface * diag_surface / dia
 
 Usage::
 
-    PYTHONPATH=. python bench/bench_tetwild_options.py --quick      # ~1-2 min
+    PYTHONPATH=. python bench/bench_tetwild_options.py --quick      # three elephant builds, a few minutes
     PYTHONPATH=. python bench/bench_tetwild_options.py --mesh elephant bull --plan sweep
     PYTHONPATH=. python bench/bench_tetwild_options.py --mesh armadillo --plan armadillo \
         --timeout 900 --cpu-timeout 480 --log logs --jsonl results.jsonl
