@@ -576,6 +576,9 @@ def sizing_field(box, surf_bvh, diag_s, near_rel, far_rel, cells=12):
 def _child(path_in, path_out, kwargs, threads, log_path=None):
     import pytetwild
 
+    # fTetWild writes __tracked_surface.stl (and sometimes __cutting.stl) into the current
+    # folder, even with quiet=True: keep them in the child's temporary folder
+    os.chdir(os.path.dirname(os.path.abspath(path_out)))
     quiet = True
     if log_path:  # fTetWild's own log (stage timings, pass energies) to a file
         fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -626,6 +629,7 @@ def build_in_child(v, f, kwargs, timeout, threads=2, bg=None, cpu_timeout=None,
         if bg is not None:
             arrays.update(bg_vertices=bg[0], bg_tets=bg[1], bg_values=bg[2])
         np.savez(pin, **arrays)
+        log_path = os.path.abspath(log_path) if log_path else None
         proc = ctx.Process(target=_child, args=(pin, pout, kwargs, threads, log_path))
         t0 = time.perf_counter()
         proc.start()
