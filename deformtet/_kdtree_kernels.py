@@ -334,36 +334,59 @@ def _tri_bounds(tv):
 
 @njit(cache=True)
 def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
-    """Exact SAH kd-tree by the event sweep of Wald and Havran (2006).
+    """Exact SAH kd-tree by the event sweep of Wald and Havran (2006), serially.
+
+    Returns split, info, count, leaf_tris, root_lo, root_hi, stats (float64 array:
+    n_nodes, n_leaves, n_empty_leaves, n_refs, max_depth_reached, sah_cost, n_depth_capped,
+    work).
+    """
+    tb, root = _tri_bounds(tv)
+    sa_root = _area(root[0], root[1], root[2], root[3], root[4], root[5])
+    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
+    rec_tri = np.arange(tv.shape[0]).astype(np.int32)
+    out = _sweep_core(tv, tb, rec_tri, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth, eps,
+                      0)
+    return out[0], out[1], out[2], out[3], root[:3].copy(), root[3:].copy(), out[4]
+
+
+@njit(cache=True, nogil=True)
+def _sweep_core(tv, tb, rec_tri, rec_box, voxel, depth0, inv_root, clip, kt, ki, lam, max_depth,
+                eps, cutoff):
+    """The event-sweep builder over the triangles ``rec_tri`` with boxes ``rec_box`` (already
+    clipped or clamped to ``voxel``), whose root sits at depth ``depth0`` of the whole tree.
 
     Events: ``pos`` float64 and ``code = tri << 2 | type`` int64 (type END < PLANAR < START),
     one segment per axis per node, sorted by (pos, type). A node's events live in one pool;
     its children's events are written above them (right child first, so the pool is used as a
     stack along the depth-first build).
 
-    Returns split, info, count, leaf_tris, root_lo, root_hi, stats (float64 array:
-    n_nodes, n_leaves, n_empty_leaves, n_refs, max_depth_reached, sah_cost, n_depth_capped).
+    With ``cutoff > 0``, a node below the root with at most ``cutoff`` triangles is not built
+    but emitted as a task (its triangles and their boxes) and left as a placeholder leaf, so
+    that the subtrees can be built in parallel and stitched in (``_stitch``).
+
+    Returns split, info, count, leaf_tris, stats, task_node, task_depth, task_vox, task_off,
+    task_tri, task_box.
     """
     nf = tv.shape[0]
-    tb, root = _tri_bounds(tv)
-
-    cap = 16 * nf + 64
+    nrec = rec_tri.shape[0]
+    cap = 16 * nrec + 64
     epos = np.empty(cap)
     ecode = np.empty(cap, dtype=np.int64)
     w = 0
     cnt0 = np.zeros(3, dtype=np.int64)
     for k in range(3):
         s = w
-        for t in range(nf):
-            if tb[t, k] == tb[t, 3 + k]:
-                epos[w] = tb[t, k]
+        for r in range(nrec):
+            t = np.int64(rec_tri[r])
+            if rec_box[r, k] == rec_box[r, 3 + k]:
+                epos[w] = rec_box[r, k]
                 ecode[w] = (t << 2) | _PLANAR
                 w += 1
             else:
-                epos[w] = tb[t, k]
+                epos[w] = rec_box[r, k]
                 ecode[w] = (t << 2) | _START
                 w += 1
-                epos[w] = tb[t, 3 + k]
+                epos[w] = rec_box[r, 3 + k]
                 ecode[w] = (t << 2) | _END
                 w += 1
         cnt0[k] = w - s
@@ -377,13 +400,21 @@ def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
     sok = np.empty(64, dtype=np.int8)
     poly = np.empty((2, 12, 3))
 
-    ncap = max(16, nf)
+    ncap = max(16, nrec)
     split = np.empty(ncap)
     info = np.empty(ncap, dtype=np.int64)
     count = np.empty(ncap, dtype=np.int32)
-    leaf_tris = np.empty(max(16, 2 * nf), dtype=np.int32)
+    leaf_tris = np.empty(max(16, 2 * nrec), dtype=np.int32)
     n_nodes = 0
     n_refs = 0
+    rmap = np.empty(max(nf, 1) if cutoff > 0 else 1, dtype=np.int64)
+    task_node = np.empty(16, dtype=np.int64)
+    task_depth = np.empty(16, dtype=np.int64)
+    task_vox = np.empty((16, 6))
+    task_off = np.zeros(17, dtype=np.int64)
+    task_tri = np.empty(64 if cutoff > 0 else 1, dtype=np.int32)
+    task_box = np.empty((64 if cutoff > 0 else 1, 6))
+    n_tasks = 0
 
     ts_i = np.empty((max_depth + 4, 7), dtype=np.int64)  # off, c0, c1, c2, ntri, depth, patch
     ts_v = np.empty((max_depth + 4, 6))
@@ -391,15 +422,13 @@ def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
     ts_i[0, 1] = cnt0[0]
     ts_i[0, 2] = cnt0[1]
     ts_i[0, 3] = cnt0[2]
-    ts_i[0, 4] = nf
-    ts_i[0, 5] = 0
+    ts_i[0, 4] = nrec
+    ts_i[0, 5] = depth0
     ts_i[0, 6] = -1
     for c in range(6):
-        ts_v[0, c] = root[c]
+        ts_v[0, c] = voxel[c]
     sp = 1
 
-    sa_root = _area(root[0], root[1], root[2], root[3], root[4], root[5])
-    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
     sah_total = 0.0
     n_leaves = 0
     n_empty = 0
@@ -436,6 +465,47 @@ def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
             info[patch] = info[patch] | (node << 2)
         if depth > depth_max:
             depth_max = depth
+        if cutoff > 0 and depth > depth0 and 0 < ntri and ntri <= cutoff:
+            # a subtree task: its triangles (start or planar events of axis 0) and boxes
+            if n_tasks + 1 >= task_node.shape[0]:
+                task_node = _grow1(task_node, n_tasks + 2)
+                task_depth = _grow1(task_depth, n_tasks + 2)
+                task_vox = _grow2(task_vox, n_tasks + 2)
+                task_off = _grow1(task_off, task_node.shape[0] + 1)
+            base = task_off[n_tasks]
+            if base + ntri > task_tri.shape[0]:
+                task_tri = _grow1(task_tri, base + ntri)
+                task_box = _grow2(task_box, base + ntri)
+            q = base
+            for i in range(off, off + c0):
+                if (ecode[i] & 3) != _END:
+                    t = ecode[i] >> 2
+                    rmap[t] = q
+                    task_tri[q] = t
+                    q += 1
+            seg = off
+            for a in range(3):
+                na = c0 if a == 0 else (c1 if a == 1 else c2)
+                for i in range(seg, seg + na):
+                    ty = ecode[i] & 3
+                    r = rmap[ecode[i] >> 2]
+                    if ty != _END:
+                        task_box[r, a] = epos[i]
+                    if ty != _START:
+                        task_box[r, 3 + a] = epos[i]
+                seg += na
+            task_node[n_tasks] = node
+            task_depth[n_tasks] = depth
+            task_vox[n_tasks, 0] = v0
+            task_vox[n_tasks, 1] = v1
+            task_vox[n_tasks, 2] = v2
+            task_vox[n_tasks, 3] = v3
+            task_vox[n_tasks, 4] = v4
+            task_vox[n_tasks, 5] = v5
+            task_off[n_tasks + 1] = base + ntri
+            n_tasks += 1
+            info[node] = LEAF
+            continue
 
         sa = _area(v0, v1, v2, v3, v4, v5)
         work += c0 + c1 + c2
@@ -719,7 +789,10 @@ def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
     stats = np.array([n_nodes, n_leaves, n_empty, n_refs, depth_max, sah_total, n_capped, work],
                      dtype=np.float64)
     return (split[:n_nodes].copy(), info[:n_nodes].copy(), count[:n_nodes].copy(),
-            leaf_tris[:n_refs].copy(), root[:3].copy(), root[3:].copy(), stats)
+            leaf_tris[:n_refs].copy(), stats, task_node[:n_tasks].copy(),
+            task_depth[:n_tasks].copy(), task_vox[:n_tasks].copy(),
+            task_off[:n_tasks + 1].copy(), task_tri[:task_off[n_tasks]].copy(),
+            task_box[:task_off[n_tasks]].copy())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -728,20 +801,33 @@ def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
 
 @njit(cache=True)
 def _build_binned(tv, clip, kt, ki, lam, max_depth, eps, n_bins, exact_below):
-    """Binned SAH kd-tree; same outputs as ``_build_sweep``.
+    """Binned SAH kd-tree, serially; same outputs as ``_build_sweep``."""
+    tb, root = _tri_bounds(tv)
+    sa_root = _area(root[0], root[1], root[2], root[3], root[4], root[5])
+    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
+    rec_tri = np.arange(tv.shape[0]).astype(np.int32)
+    out = _binned_core(tv, tb, rec_tri, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth,
+                       eps, n_bins, exact_below, 0)
+    return out[0], out[1], out[2], out[3], root[:3].copy(), root[3:].copy(), out[4]
+
+
+@njit(cache=True, nogil=True)
+def _binned_core(tv, tb, rec_tri, rec_box, voxel, depth0, inv_root, clip, kt, ki, lam,
+                 max_depth, eps, n_bins, exact_below, cutoff):
+    """Binned SAH builder over records (triangle, box in ``voxel``); outputs and ``cutoff`` as
+    in ``_sweep_core``.
 
     Each node holds records (triangle, box clipped or clamped to the node's voxel); children's
     records are written above the parent's (right child first), the pool used as a stack.
     """
-    nf = tv.shape[0]
-    tb, root = _tri_bounds(tv)
-    cap = 4 * nf + 64
+    nrec = rec_tri.shape[0]
+    cap = 4 * nrec + 64
     r_tri = np.empty(cap, dtype=np.int32)
     r_box = np.empty((cap, 6))
-    for t in range(nf):
-        r_tri[t] = t
+    for r in range(nrec):
+        r_tri[r] = rec_tri[r]
         for c in range(6):
-            r_box[t, c] = tb[t, c]
+            r_box[r, c] = rec_box[r, c]
     ecap = 2 * exact_below + 8
     epos = np.empty(ecap)
     ecode = np.empty(ecap, dtype=np.int64)
@@ -750,26 +836,31 @@ def _build_binned(tv, clip, kt, ki, lam, max_depth, eps, n_bins, exact_below):
     side = np.empty(64, dtype=np.int8)
     poly = np.empty((2, 12, 3))
 
-    ncap = max(16, nf)
+    ncap = max(16, nrec)
     split = np.empty(ncap)
     info = np.empty(ncap, dtype=np.int64)
     count = np.empty(ncap, dtype=np.int32)
-    leaf_tris = np.empty(max(16, 2 * nf), dtype=np.int32)
+    leaf_tris = np.empty(max(16, 2 * nrec), dtype=np.int32)
     n_nodes = 0
     n_refs = 0
+    task_node = np.empty(16, dtype=np.int64)
+    task_depth = np.empty(16, dtype=np.int64)
+    task_vox = np.empty((16, 6))
+    task_off = np.zeros(17, dtype=np.int64)
+    task_tri = np.empty(64 if cutoff > 0 else 1, dtype=np.int32)
+    task_box = np.empty((64 if cutoff > 0 else 1, 6))
+    n_tasks = 0
 
     ts_i = np.empty((max_depth + 4, 4), dtype=np.int64)  # off, n, depth, patch
     ts_v = np.empty((max_depth + 4, 6))
     ts_i[0, 0] = 0
-    ts_i[0, 1] = nf
-    ts_i[0, 2] = 0
+    ts_i[0, 1] = nrec
+    ts_i[0, 2] = depth0
     ts_i[0, 3] = -1
     for c in range(6):
-        ts_v[0, c] = root[c]
+        ts_v[0, c] = voxel[c]
     sp = 1
 
-    sa_root = _area(root[0], root[1], root[2], root[3], root[4], root[5])
-    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
     sah_total = 0.0
     n_leaves = 0
     n_empty = 0
@@ -799,6 +890,29 @@ def _build_binned(tv, clip, kt, ki, lam, max_depth, eps, n_bins, exact_below):
             info[patch] = info[patch] | (node << 2)
         if depth > depth_max:
             depth_max = depth
+        if cutoff > 0 and depth > depth0 and 0 < n and n <= cutoff:
+            # a subtree task: copy its records out, leave a placeholder leaf
+            if n_tasks + 1 >= task_node.shape[0]:
+                task_node = _grow1(task_node, n_tasks + 2)
+                task_depth = _grow1(task_depth, n_tasks + 2)
+                task_vox = _grow2(task_vox, n_tasks + 2)
+                task_off = _grow1(task_off, task_node.shape[0] + 1)
+            base = task_off[n_tasks]
+            if base + n > task_tri.shape[0]:
+                task_tri = _grow1(task_tri, base + n)
+                task_box = _grow2(task_box, base + n)
+            for i in range(n):
+                task_tri[base + i] = r_tri[off + i]
+                for c in range(6):
+                    task_box[base + i, c] = r_box[off + i, c]
+            task_node[n_tasks] = node
+            task_depth[n_tasks] = depth
+            for c in range(6):
+                task_vox[n_tasks, c] = vb[c]
+            task_off[n_tasks + 1] = base + n
+            n_tasks += 1
+            info[node] = LEAF
+            continue
 
         sa = _area(vb[0], vb[1], vb[2], vb[3], vb[4], vb[5])
         work += n
@@ -1005,7 +1119,82 @@ def _build_binned(tv, clip, kt, ki, lam, max_depth, eps, n_bins, exact_below):
     stats = np.array([n_nodes, n_leaves, n_empty, n_refs, depth_max, sah_total, n_capped, work],
                      dtype=np.float64)
     return (split[:n_nodes].copy(), info[:n_nodes].copy(), count[:n_nodes].copy(),
-            leaf_tris[:n_refs].copy(), root[:3].copy(), root[3:].copy(), stats)
+            leaf_tris[:n_refs].copy(), stats, task_node[:n_tasks].copy(),
+            task_depth[:n_tasks].copy(), task_vox[:n_tasks].copy(),
+            task_off[:n_tasks + 1].copy(), task_tri[:task_off[n_tasks]].copy(),
+            task_box[:task_off[n_tasks]].copy())
+
+
+@njit(cache=True)
+def _stitch(split, info, count, leaf_tris, task_node, sub_split, sub_info, sub_count, sub_leaf,
+            node_off, leaf_off):
+    """Replace the placeholder leaves ``task_node`` of a top tree by the subtrees (concatenated
+    ``sub_*`` arrays, subtree j at ``node_off[j]`` and ``leaf_off[j]``, with local indices) and
+    lay the result out depth-first again (below child = node + 1)."""
+    n_top = info.shape[0]
+    k = task_node.shape[0]
+    which = np.full(n_top, -1, dtype=np.int64)
+    for j in range(k):
+        which[task_node[j]] = j
+    m = n_top - k + node_off[k]
+    nl = leaf_tris.shape[0] + leaf_off[k]
+    o_split = np.empty(m)
+    o_info = np.empty(m, dtype=np.int64)
+    o_count = np.empty(m, dtype=np.int32)
+    o_leaf = np.empty(nl, dtype=np.int32)
+    st_old = np.empty(256, dtype=np.int64)
+    st_patch = np.empty(256, dtype=np.int64)
+    st_old[0] = 0
+    st_patch[0] = -1
+    sp = 1
+    cur = 0
+    lcur = 0
+    while sp > 0:
+        sp -= 1
+        old = st_old[sp]
+        patch = st_patch[sp]
+        new = cur
+        if patch >= 0:
+            o_info[patch] = o_info[patch] | (new << 2)
+        j = which[old]
+        if j >= 0:
+            a = node_off[j]
+            b = node_off[j + 1]
+            la = leaf_off[j]
+            lb = leaf_off[j + 1]
+            for q in range(a, b):
+                inf_ = sub_info[q]
+                o_split[cur + q - a] = sub_split[q]
+                o_count[cur + q - a] = sub_count[q]
+                if (inf_ & 3) == LEAF:
+                    o_info[cur + q - a] = LEAF | ((lcur + (inf_ >> 2)) << 2)
+                else:
+                    o_info[cur + q - a] = (inf_ & 3) | ((cur + (inf_ >> 2)) << 2)
+            for q in range(la, lb):
+                o_leaf[lcur + q - la] = sub_leaf[q]
+            cur += b - a
+            lcur += lb - la
+            continue
+        inf_ = info[old]
+        o_split[new] = split[old]
+        o_count[new] = count[old]
+        cur += 1
+        if (inf_ & 3) == LEAF:
+            o_info[new] = LEAF | (lcur << 2)
+            c = count[old]
+            off = inf_ >> 2
+            for q in range(c):
+                o_leaf[lcur + q] = leaf_tris[off + q]
+            lcur += c
+            continue
+        o_info[new] = inf_ & 3
+        st_old[sp] = inf_ >> 2
+        st_patch[sp] = new
+        sp += 1
+        st_old[sp] = old + 1
+        st_patch[sp] = -1
+        sp += 1
+    return o_split, o_info, o_count, o_leaf
 
 # ----------------------------------------------------------------------------------------------
 # traversal

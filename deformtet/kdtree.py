@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,51 @@ TRAVERSAL_EPS_REL_DIAG = 1e-9
 CLIP_EPS_REL_DIAG = 1e-9
 
 _METHODS = ("sah", "binned")
+_MIN_TASK_TRIANGLES = 2048
+
+
+def _default_threads() -> int:
+    import numba
+    return int(numba.get_num_threads())
+
+
+def _build_parallel(tv, core, consts, extra, cutoff, threads):
+    """Top of the tree serially, subtrees with at most ``cutoff`` triangles concurrently
+    (the numba builders release the GIL), then stitched together."""
+    tb, root = _k._tri_bounds(tv)
+    sa_root = 2.0 * float(np.dot(root[3:] - root[:3], np.roll(root[3:] - root[:3], 1)))
+    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
+    clip, kt, ki, lam, max_depth, eps = consts
+    rec = np.arange(len(tv), dtype=np.int32)
+    (split, info, count, leaf_tris, st, t_node, t_depth, t_vox, t_off, t_tri,
+     t_box) = core(tv, tb, rec, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth, eps,
+                   *extra, cutoff)
+    k = len(t_node)
+
+    def run(j):
+        a, b = t_off[j], t_off[j + 1]
+        return core(tv, tb, np.ascontiguousarray(t_tri[a:b]), np.ascontiguousarray(t_box[a:b]),
+                    np.ascontiguousarray(t_vox[j]), int(t_depth[j]), inv_root, clip, kt, ki,
+                    lam, max_depth, eps, *extra, 0)
+
+    order = np.argsort(-(t_off[1:] - t_off[:-1]), kind="stable")  # largest first
+    with ThreadPoolExecutor(threads) as ex:
+        done = dict(zip(order.tolist(), ex.map(run, order.tolist())))
+    subs = [done[j] for j in range(k)]
+    node_off = np.concatenate([[0], np.cumsum([len(r[1]) for r in subs])]).astype(np.int64)
+    leaf_off = np.concatenate([[0], np.cumsum([len(r[3]) for r in subs])]).astype(np.int64)
+    cat = (lambda i, dt: np.concatenate([r[i] for r in subs]).astype(dt)) if k else None
+    o_split, o_info, o_count, o_leaf = _k._stitch(
+        split, info, count, leaf_tris, t_node, cat(0, np.float64), cat(1, np.int64),
+        cat(2, np.int32), cat(3, np.int32), node_off, leaf_off)
+    stats = st.copy()
+    stats[0] = len(o_info)
+    for r in subs:
+        s = r[4]
+        stats[1:4] += s[1:4]
+        stats[4] = max(stats[4], s[4])
+        stats[5:8] += s[5:8]
+    return o_split, o_info, o_count, o_leaf, root[:3].copy(), root[3:].copy(), stats
 
 
 @dataclass(frozen=True)
@@ -130,7 +176,8 @@ class KdTree:
               n_bins: int = 32, exact_below: int = 64, max_depth: int | None = None,
               traversal_cost: float = TRAVERSAL_COST,
               intersection_cost: float = INTERSECTION_COST,
-              empty_space_factor: float = EMPTY_SPACE_FACTOR) -> "KdTree":
+              empty_space_factor: float = EMPTY_SPACE_FACTOR,
+              n_threads: int | None = None) -> "KdTree":
         """Build a kd-tree over the triangles ``vertices[faces]``.
 
         Parameters
@@ -152,6 +199,11 @@ class KdTree:
             Depth guard; default :func:`default_depth_limit`.
         traversal_cost, intersection_cost, empty_space_factor : float
             SAH constants (default 15, 20, 0.8 as in Wald and Havran 2006).
+        n_threads : int, optional
+            Build threads (default: the numba thread count). With more than one, the top of the
+            tree is built serially until the nodes hold at most ``max(2048, f / (8 n_threads))``
+            triangles; those subtrees are then built concurrently and stitched in. The tree is
+            the same as the serial one (only the order of triangles inside a leaf may differ).
 
         Returns
         -------
@@ -179,14 +231,25 @@ class KdTree:
         else:
             diag = 0.0
         eps = CLIP_EPS_REL_DIAG * diag
+        threads = _default_threads() if n_threads is None else int(n_threads)
+        if threads < 1:
+            raise ValueError(f"n_threads must be >= 1, got {n_threads}")
+        consts = (bool(clip), float(traversal_cost), float(intersection_cost),
+                  float(empty_space_factor), depth_limit, eps)
         if method == "sah":
-            out = _k._build_sweep(tv, bool(clip), float(traversal_cost),
-                                  float(intersection_cost), float(empty_space_factor),
-                                  depth_limit, eps)
+            extra = ()
+            core = _k._sweep_core
         else:
-            out = _k._build_binned(tv, bool(clip), float(traversal_cost),
-                                   float(intersection_cost), float(empty_space_factor),
-                                   depth_limit, eps, int(n_bins), int(exact_below))
+            extra = (int(n_bins), int(exact_below))
+            core = _k._binned_core
+        cutoff = max(_MIN_TASK_TRIANGLES, len(f) // (8 * threads))
+        if threads == 1 or len(f) <= 2 * cutoff:
+            if method == "sah":
+                out = _k._build_sweep(tv, *consts)
+            else:
+                out = _k._build_binned(tv, *consts, *extra)
+        else:
+            out = _build_parallel(tv, core, consts, extra, cutoff, threads)
         split, info, count, leaf_tris, lo, hi, st = out
         nodes = _k.pack_nodes(split, info, count)
         seconds = time.perf_counter() - t0

@@ -421,3 +421,24 @@ def test_ray_origins_on_split_planes(method, clip):
     tk, fk = tree.intersect(o, d)
     assert (face >= 0).mean() > 0.3
     assert_same_hits(v, f, o, d, t, face, tk, fk)
+
+
+@pytest.mark.parametrize("method,clip", BUILDS)
+def test_parallel_build_is_the_serial_tree(monkeypatch, method, clip):
+    """Subtrees built concurrently and stitched in give the serial tree exactly."""
+    import deformtet.kdtree as kd
+    monkeypatch.setattr(kd, "_MIN_TASK_TRIANGLES", 40)  # many subtree tasks
+    m = trimesh.load(DATA / "elephant.off")
+    a = KdTree.build(m.vertices, m.faces, method=method, clip=clip, n_threads=1)
+    b = KdTree.build(m.vertices, m.faces, method=method, clip=clip, n_threads=3)
+    np.testing.assert_array_equal(a._nodes, b._nodes)
+    for n in np.flatnonzero((a._info & 3) == 3):
+        off, cnt = a._info[n] >> 2, a._count[n]
+        np.testing.assert_array_equal(np.sort(a._leaf_tris[off:off + cnt]),
+                                      np.sort(b._leaf_tris[off:off + cnt]))
+    sa, sb = a.stats, b.stats
+    assert (sa.n_nodes, sa.n_leaves, sa.n_empty_leaves, sa.n_references, sa.max_depth,
+            sa.n_depth_limited, sa.work) == (sb.n_nodes, sb.n_leaves, sb.n_empty_leaves,
+                                             sb.n_references, sb.max_depth, sb.n_depth_limited,
+                                             sb.work)
+    assert sa.sah_cost == pytest.approx(sb.sah_cost, rel=1e-12)
