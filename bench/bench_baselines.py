@@ -12,7 +12,8 @@ with all CPUs; the tables show both side by side.
     PYTHONPATH=. python bench/bench_baselines.py            # full (several minutes)
     PYTHONPATH=. python bench/bench_baselines.py --quick    # 52k only, 256 x 256, 3 reps
 
-The kd-tree builders are serial; "all threads" changes only the kd trace and Embree.
+With one thread the kd-tree is built serially; with all threads the top of the tree is built
+serially and the subtrees concurrently (the same tree). Embree builds with TBB.
 """
 from __future__ import annotations
 
@@ -101,7 +102,7 @@ def child(args):
                "embree": None}
         for vname in variants:
             method, clip = VARIANTS[vname]
-            build_reps = args.reps if (threads == 1 or args.quick) else 1
+            build_reps = args.reps
             tb, tree = median_time(lambda: KdTree.build(v, f, method=method, clip=clip),
                                    build_reps)
             tree.intersect(o, d)  # warm caches
@@ -170,7 +171,8 @@ def report(one, many, args):
     n_all = many[0]["threads"] if many else None
     print(f"\nRays: {args.size} x {args.size} primary rays, medians of {args.reps} runs; "
           f"1 thread vs {n_all} threads; {os.cpu_count()} CPUs.\n")
-    print("kd-tree build (serial builder) and quality")
+    print("kd-tree build (1 thread) and quality (nodes and triangle tests per ray: all rays, "
+          "then rays that hit)")
     print(f"{'model':15s} {'tris':>7s} {'variant':12s} {'build ms':>9s} {'Mtri/s':>7s} "
           f"{'nodes':>8s} {'refs/tri':>8s} {'depth':>5s} {'capped':>7s} {'SAH':>7s} "
           f"{'nodes/ray':>9s} {'tests/ray':>9s} {'(hit rays)':>15s}")

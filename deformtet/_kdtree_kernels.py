@@ -332,7 +332,14 @@ def _tri_bounds(tv):
 # O(N log N) event builder
 
 
-@njit(cache=True)
+def _root_records(tv):
+    tb, root = _tri_bounds(tv)
+    ext = root[3:] - root[:3]
+    sa_root = 2.0 * float(ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0])
+    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
+    return tb, root, inv_root, np.arange(tv.shape[0], dtype=np.int32)
+
+
 def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
     """Exact SAH kd-tree by the event sweep of Wald and Havran (2006), serially.
 
@@ -340,12 +347,9 @@ def _build_sweep(tv, clip, kt, ki, lam, max_depth, eps):
     n_nodes, n_leaves, n_empty_leaves, n_refs, max_depth_reached, sah_cost, n_depth_capped,
     work).
     """
-    tb, root = _tri_bounds(tv)
-    sa_root = _area(root[0], root[1], root[2], root[3], root[4], root[5])
-    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
-    rec_tri = np.arange(tv.shape[0]).astype(np.int32)
-    out = _sweep_core(tv, tb, rec_tri, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth, eps,
-                      0)
+    tb, root, inv_root, rec_tri = _root_records(tv)
+    out = _sweep_core(tv, tb, rec_tri, tb, root, 0, inv_root, bool(clip), float(kt), float(ki),
+                      float(lam), int(max_depth), float(eps), 0)
     return out[0], out[1], out[2], out[3], root[:3].copy(), root[3:].copy(), out[4]
 
 
@@ -799,15 +803,11 @@ def _sweep_core(tv, tb, rec_tri, rec_box, voxel, depth0, inv_root, clip, kt, ki,
 # binned builder (exact sweep below a size threshold)
 
 
-@njit(cache=True)
 def _build_binned(tv, clip, kt, ki, lam, max_depth, eps, n_bins, exact_below):
     """Binned SAH kd-tree, serially; same outputs as ``_build_sweep``."""
-    tb, root = _tri_bounds(tv)
-    sa_root = _area(root[0], root[1], root[2], root[3], root[4], root[5])
-    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
-    rec_tri = np.arange(tv.shape[0]).astype(np.int32)
-    out = _binned_core(tv, tb, rec_tri, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth,
-                       eps, n_bins, exact_below, 0)
+    tb, root, inv_root, rec_tri = _root_records(tv)
+    out = _binned_core(tv, tb, rec_tri, tb, root, 0, inv_root, bool(clip), float(kt), float(ki),
+                       float(lam), int(max_depth), float(eps), int(n_bins), int(exact_below), 0)
     return out[0], out[1], out[2], out[3], root[:3].copy(), root[3:].copy(), out[4]
 
 

@@ -48,11 +48,8 @@ def _default_threads() -> int:
 def _build_parallel(tv, core, consts, extra, cutoff, threads):
     """Top of the tree serially, subtrees with at most ``cutoff`` triangles concurrently
     (the numba builders release the GIL), then stitched together."""
-    tb, root = _k._tri_bounds(tv)
-    sa_root = 2.0 * float(np.dot(root[3:] - root[:3], np.roll(root[3:] - root[:3], 1)))
-    inv_root = 1.0 / sa_root if sa_root > 0.0 else 0.0
+    tb, root, inv_root, rec = _k._root_records(tv)
     clip, kt, ki, lam, max_depth, eps = consts
-    rec = np.arange(len(tv), dtype=np.int32)
     (split, info, count, leaf_tris, st, t_node, t_depth, t_vox, t_off, t_tri,
      t_box) = core(tv, tb, rec, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth, eps,
                    *extra, cutoff)
