@@ -7,7 +7,8 @@ pinhole camera in front of the model, framed so that the model's bounding box fi
 Every number is a median over ``--reps`` repetitions after a warm-up (numba compilation and the
 first Embree device are excluded). The script runs itself twice, in child processes: once pinned
 to one CPU with ``numba.set_num_threads(1)`` (so Embree's TBB build also uses one thread), once
-with all CPUs; the tables show both side by side.
+with all CPUs; the tables show both side by side. "embree" is built with the robust flag (the
+one used for comparisons), "embree fast" without it.
 
     PYTHONPATH=. python bench/bench_baselines.py            # full (several minutes)
     PYTHONPATH=. python bench/bench_baselines.py --quick    # 52k only, 256 x 256, 3 reps
@@ -99,7 +100,7 @@ def child(args):
         if len(f) > 100_000 and not args.all_variants:
             variants = ["sah+clip", "binned+clip"]
         rec = {"model": name, "triangles": int(len(f)), "threads": threads, "kd": {},
-               "embree": None}
+               "embree": None, "embree_fast": None}
         for vname in variants:
             method, clip = VARIANTS[vname]
             build_reps = args.reps
@@ -121,21 +122,24 @@ def child(args):
             rec["_face_" + vname] = face
             del tree
         if has_embree():
-            copies, builds, traces, refines = [], [], [], []
-            for _ in range(args.reps):
-                es = EmbreeScene(v, f)
-                copies.append(es.timings["copy"])
-                builds.append(es.timings["build"])
-            es.intersect(o, d, n_threads=threads)
-            for _ in range(args.reps):
-                te, fe = es.intersect(o, d, n_threads=threads)
-                traces.append(es.timings["trace"])
-                refines.append(es.timings["refine"])
-            ref = rec["_face_" + variants[0]]
-            rec["embree"] = dict(copy_s=float(np.median(copies)), build_s=float(np.median(builds)),
-                                 trace_s=float(np.median(traces)),
-                                 refine_s=float(np.median(refines)),
-                                 agree_with_kd=float((fe == ref).mean()))
+            for key, robust in (("embree", True), ("embree_fast", False)):
+                copies, builds, traces, refines = [], [], [], []
+                for _ in range(args.reps):
+                    es = EmbreeScene(v, f, robust=robust)
+                    copies.append(es.timings["copy"])
+                    builds.append(es.timings["build"])
+                es.intersect(o, d, n_threads=threads)
+                for _ in range(args.reps):
+                    te, fe = es.intersect(o, d, n_threads=threads)
+                    traces.append(es.timings["trace"])
+                    refines.append(es.timings["refine"])
+                ref = rec["_face_" + variants[0]]
+                rec[key] = dict(copy_s=float(np.median(copies)),
+                                build_s=float(np.median(builds)),
+                                trace_s=float(np.median(traces)),
+                                refine_s=float(np.median(refines)),
+                                agree_with_kd=float((fe == ref).mean()))
+                del es
         for k in [k for k in rec if k.startswith("_face_")]:
             del rec[k]
         rows.append(rec)
@@ -195,14 +199,16 @@ def report(one, many, args):
                 line += (f" {fmt_ms(kn['build_s'])} {fmt_ms(kn['trace_s'])} "
                          f"{fmt_ms(kn['build_s'] + kn['trace_s'])}")
             print(line)
-        e1, en = r1["embree"], rn["embree"]
-        if e1:
+        for key, label in (("embree", "embree"), ("embree_fast", "embree fast")):
+            e1, en = r1.get(key), rn.get(key)
+            if not e1:
+                continue
             b1 = e1["copy_s"] + e1["build_s"]
             bn = en["copy_s"] + en["build_s"]
-            print(f"{r1['model']:15s} {'embree':12s} {fmt_ms(b1)} {fmt_ms(e1['trace_s'])} "
+            print(f"{r1['model']:15s} {label:12s} {fmt_ms(b1)} {fmt_ms(e1['trace_s'])} "
                   f"{fmt_ms(b1 + e1['trace_s'])} {fmt_ms(bn)} {fmt_ms(en['trace_s'])} "
                   f"{fmt_ms(bn + en['trace_s'])}")
-            print(f"{'':15s} {'':12s} embree copy {1e3 * e1['copy_s']:.2f} ms + build "
+            print(f"{'':15s} {'':12s}   copy {1e3 * e1['copy_s']:.2f} ms + build "
                   f"{1e3 * e1['build_s']:.1f} ms (1T); float64 refine of t "
                   f"{1e3 * e1['refine_s']:.1f} ms (not in trace); faces equal to kd "
                   f"{100 * e1['agree_with_kd']:.3f}%")

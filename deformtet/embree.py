@@ -114,7 +114,7 @@ class EmbreeScene:
         return res["primID"], res["tfar"]
 
     def intersect(self, origins, directions, t_max=None, *, refine: bool = True,
-                  n_threads: int | None = None):
+                  n_threads: int | None = None, return_stats: bool = False):
         """Closest hit of every ray.
 
         Parameters
@@ -130,6 +130,9 @@ class EmbreeScene:
         n_threads : int, optional
             Trace with this many threads (chunks of rays; embreex releases the GIL). Default: the
             numba thread count, so ``numba.set_num_threads`` controls all backends alike.
+        return_stats : bool
+            Also return a :class:`deformtet.kdtree.TraversalCounters`, for interface parity with
+            the kd-tree: Embree does not report its traversal, so both counters are ``-1``.
 
         Returns
         -------
@@ -137,8 +140,18 @@ class EmbreeScene:
             Distance to the closest hit, ``inf`` for a miss.
         face : (r,) int64
             Index into ``faces`` of the hit triangle, ``-1`` for a miss.
+        counters : TraversalCounters
+            Only with ``return_stats=True`` (all ``-1``: not available from Embree).
         """
         o, d, tm = as_rays(origins, directions, t_max)
+        t, face = self._intersect(o, d, tm, refine, n_threads)
+        if return_stats:
+            from .kdtree import TraversalCounters
+            unknown = np.full(len(o), -1, dtype=np.int32)
+            return t, face, TraversalCounters(unknown, unknown.copy())
+        return t, face
+
+    def _intersect(self, o, d, tm, refine, n_threads):
         n = len(o)
         if n == 0 or len(self.faces) == 0:
             self.timings["trace"] = 0.0

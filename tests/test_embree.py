@@ -104,3 +104,21 @@ def test_embree_t_max_threads_and_bounds(embreex, elephant):
     np.testing.assert_array_equal(scene.bounds, np.stack([v.min(0), v.max(0)]))
     empty_rays = scene.intersect(np.zeros((0, 3)), np.zeros((0, 3)))
     assert empty_rays[0].shape == (0,) and empty_rays[1].shape == (0,)
+
+
+def test_kdtree_equals_embree_on_a_deformed_frame(embreex, elephant):
+    """A smooth deformation (twist about y and a bend) of the same mesh: rebuilt per frame."""
+    v, f = elephant
+    y = v[:, 1]
+    ang = 0.8 * (y - y.min()) / np.ptp(y)
+    c, s = np.cos(ang), np.sin(ang)
+    w = np.column_stack([c * v[:, 0] + s * v[:, 2], v[:, 1] + 0.1 * v[:, 0] ** 2,
+                         -s * v[:, 0] + c * v[:, 2]])
+    o, d = pinhole_rays([0.3, 0.1, -1.1], [0, 0, 0], 40, 128)
+    tk, fk, counters = KdTree.build(w, f).intersect(o, d, return_stats=True)
+    te, fe, unknown = dembree.EmbreeScene(w, f).intersect(o, d, return_stats=True)
+    assert (unknown.nodes == -1).all() and (counters.nodes >= 0).all()
+    assert (fk >= 0).mean() > 0.3
+    agree = fk == fe
+    assert agree.mean() >= 0.9999, f"{(~agree).sum()} of {len(agree)} pixels differ"
+    np.testing.assert_array_equal(te[agree & (fk >= 0)], tk[agree & (fk >= 0)])
