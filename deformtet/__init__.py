@@ -8,6 +8,9 @@ __version__ = "0.1.0"
 from .build import (BackendCrash, BackendError, default_domain, has_tetgen,  # noqa: E402
                     tetrahedralize)
 from .animate import animate, run_script  # noqa: E402
+from .camera import Camera  # noqa: E402
+from .render import RenderResult, render  # noqa: E402
+from .trace import TetWalk, intersect, locate  # noqa: E402
 from .scene import Orbit, Scene, load_scene_script, required_domain  # noqa: E402
 from .surfaces import InputError, data_path, load_surface  # noqa: E402
 from .tetmesh import FACE_VERTS, TetMesh, TetMeshError  # noqa: E402
@@ -20,5 +23,6 @@ __all__ = ["FACE_VERTS", "BackendCrash", "BackendError", "InputError", "TetMesh"
            "load_surface", "tetrahedralize", "FrameStep", "InvalidFrameError",
            "InversionPolicy", "InvertedMeshError", "ValidationReport", "Validator",
            "advance_frame", "first_zero_volume_time", "validate", "Orbit", "Scene",
-           "load_scene_script", "required_domain", "animate", "run_script"]
+           "load_scene_script", "required_domain", "animate", "run_script", "Camera",
+           "RenderResult", "render", "TetWalk", "intersect", "locate"]
 
