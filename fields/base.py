@@ -106,6 +106,9 @@ def as_points(points, name="points") -> np.ndarray:
         raise ValueError(f"{name} must have shape (n, 3), got {p.shape}")
     if not np.isfinite(p).all():
         raise ValueError(f"{name} contain NaN or inf; remove or fix those points first")
+    if not p.flags.writeable:
+        # the kernels have explicit signatures for writable arrays; never write to the input
+        p = p.copy()
     return p
 
 

@@ -275,3 +275,13 @@ def test_advect_input_checks():
         fields.advect("twist", np.zeros((3, 3)), 0, 1)
     p = np.zeros((3, 3))
     assert fields.advect(f, p, 1.0, 1.0) is not p
+
+
+def test_read_only_points_are_accepted_and_untouched():
+    f = fields.Twist()
+    p = np.random.default_rng(3).uniform(-0.5, 0.5, (50, 3))
+    ro = p.copy()
+    ro.setflags(write=False)
+    out = fields.advect(f, ro, 0.0, 0.1)
+    assert np.array_equal(out, fields.advect(f, p, 0.0, 0.1))
+    assert np.array_equal(ro, p)
