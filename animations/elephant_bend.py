@@ -18,7 +18,7 @@ def scene() -> dt.Scene:
                         degrees=60.0),
         frames=48, t0=0.0, t1=1.0,
         width=384, height=384, fov_deg=45.0,
-        build={"backend": "ftetwild"},
+        build={"backend": "auto"},
         check_frames=3, check_size=40,
     )
 

@@ -63,7 +63,7 @@ FTETWILD_DEFAULTS = {
 BACKENDS = ("auto", "tetgen", "ftetwild")
 
 #: Bumped whenever a change of the build code changes its output (invalidates the cache).
-_CACHE_FORMAT = 3
+_CACHE_FORMAT = 4
 
 
 class BackendError(RuntimeError):
@@ -125,18 +125,60 @@ def _check_domain(domain, surfaces: list[Surface]) -> np.ndarray:
     return dom
 
 
-def box_surface(lo, hi):
-    """The 8 corners and 12 outward-oriented triangles of an axis-aligned box."""
+def box_surface(lo, hi, divisions=1):
+    """Vertices and outward-oriented triangles of an axis-aligned box.
+
+    Parameters
+    ----------
+    lo, hi : (3,) float
+    divisions : int or (3,) int
+        Grid cells per axis on the box faces (1: 8 corners and 12 triangles).
+    """
     lo = np.asarray(lo, dtype=np.float64)
     hi = np.asarray(hi, dtype=np.float64)
-    v = np.array([[(hi if (i >> a) & 1 else lo)[a] for a in range(3)] for i in range(8)])
-    f = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6],   # z = lo, z = hi
-                  [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7],   # y = lo, y = hi
-                  [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])  # x = lo, x = hi
-    return v, f
+    div = np.broadcast_to(np.asarray(divisions, dtype=np.int64), (3,))
+    grids = [np.linspace(lo[a], hi[a], int(div[a]) + 1) for a in range(3)]
+    verts, index = [], {}
+
+    def vid(i, j, k):
+        key = (i, j, k)
+        if key not in index:
+            index[key] = len(verts)
+            verts.append((grids[0][i], grids[1][j], grids[2][k]))
+        return index[key]
+
+    faces = []
+    n = [int(d) for d in div]
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        for side in (0, n[a]):
+            for u in range(n[b]):
+                for w in range(n[c]):
+                    corner = []
+                    for du, dw in ((0, 0), (1, 0), (1, 1), (0, 1)):
+                        ijk = [0, 0, 0]
+                        ijk[a], ijk[b], ijk[c] = side, u + du, w + dw
+                        corner.append(vid(*ijk))
+                    q0, q1, q2, q3 = corner
+                    # (b, c, a) is right-handed: counter-clockwise in (b, c) faces +a
+                    if side == n[a]:
+                        faces += [(q0, q1, q2), (q0, q2, q3)]
+                    else:
+                        faces += [(q0, q2, q1), (q0, q3, q2)]
+    return np.array(verts, dtype=np.float64), np.array(faces, dtype=np.int64)
 
 
-def _plc(surfaces: list[Surface], domain: np.ndarray):
+#: TetGen keeps the box faces unsplit (``-Y``): they are pre-divided so that no boundary tet is
+#: longer than about this fraction of the box's longest side.
+BOX_CELL_REL = 0.125
+
+
+def _box_divisions(domain, cell_rel):
+    ext = domain[1] - domain[0]
+    return np.clip(np.round(ext / (cell_rel * ext.max())), 1, 64).astype(int)
+
+
+def _plc(surfaces: list[Surface], domain: np.ndarray, box_divisions=1):
     """Concatenate the surfaces and the domain box into one vertex/face list."""
     verts, faces, ids = [], [], []
     off = 0
@@ -145,7 +187,7 @@ def _plc(surfaces: list[Surface], domain: np.ndarray):
         faces.append(s.faces + off)
         ids.append(np.full(len(s.faces), k + 1))
         off += len(s.vertices)
-    bv, bf = box_surface(*domain)
+    bv, bf = box_surface(*domain, divisions=box_divisions)
     verts.append(bv)
     faces.append(bf + off)
     ids.append(np.zeros(len(bf), dtype=np.int64))
@@ -294,7 +336,8 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
             raise InputError(f"surface {s.name!r} is open or inconsistently oriented; the tetgen "
                              "backend needs closed surfaces to label inside and outside. Use "
                              "backend='ftetwild' (or 'auto'), which accepts open surfaces")
-    verts, faces, ids, n_surf_verts = _plc(surfaces, domain)
+    cell = float(options.get("box_cell", BOX_CELL_REL))
+    verts, faces, ids, n_surf_verts = _plc(surfaces, domain, _box_divisions(domain, cell))
     out = _run("tetgen", verts, faces, switches, isolate, progress, "tetgen build")
     points, tets = out["points"], out["tets"]
     if len(points) < len(verts) or not np.array_equal(points[:len(verts)], verts):
@@ -374,7 +417,8 @@ def default_cache_dir() -> Path:
 
 def _cache_key(surfaces, domain, backend, options) -> str:
     h = hashlib.sha256()
-    defaults = {"tetgen": [TETGEN_MINRATIO, TETGEN_MINDIHEDRAL, TETGEN_SMOOTH_PASSES],
+    defaults = {"tetgen": [TETGEN_MINRATIO, TETGEN_MINDIHEDRAL, TETGEN_SMOOTH_PASSES,
+                           BOX_CELL_REL],
                 "ftetwild": FTETWILD_DEFAULTS, "format": _CACHE_FORMAT}
     h.update(json.dumps({"v": __version__, "backend": backend, "options": options,
                          "defaults": defaults,
