@@ -103,7 +103,8 @@ def _agreement(a: np.ndarray, b: np.ndarray) -> float:
 def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = None,
             baselines: bool = True, embree: bool | None = None, policy: str | None = None,
             cost_images: bool = False, kd_frames: bool = False, precision: str = "float64",
-            progress: bool = True, gif: bool = True) -> AnimationResult:
+            progress: bool = True, gif: bool = True,
+            stop_after: int | None = None) -> AnimationResult:
     """Run the scene's animation, writing frames, report.json and plots into ``out``.
 
     Parameters
@@ -125,6 +126,8 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         Also write the kd-tree's frame images.
     precision : {"float64", "float32"}
         Precision of the tet walk.
+    stop_after : int, optional
+        Render at most this many new frames in this call (a later call continues).
 
     Returns
     -------
@@ -157,8 +160,12 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     if report_path.exists():
         try:
             old_report = json.loads(report_path.read_text())
-            if old_report.get("mesh", {}).get("cache_key") == mesh.stats.get("cache_key"):
-                old = {r["frame"]: r for r in old_report.get("frames", [])}
+            same = (old_report.get("mesh", {}).get("cache_key") == mesh.stats.get("cache_key")
+                    and old_report.get("options") == _report(scene, mesh, domain, [], len(times),
+                                                             precision)["options"])
+            if same:
+                old = {r["frame"]: r for r in old_report.get("frames", [])
+                       if r["frame"] < len(times) and r["t"] == float(times[r["frame"]])}
         except (json.JSONDecodeError, KeyError, TypeError):
             old = {}
     state_path = out / _STATE
@@ -189,6 +196,8 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     # warm up the kernels (numba compilation is excluded from the timings)
     _warm_up(cur, scene, times[0], precision, baselines, have_embree)
     for i in iterator:
+        if stop_after is not None and len(rendered) >= stop_after:
+            break
         t = float(times[i])
         rec = {"frame": i, "t": t}
         if i == 0:
@@ -345,8 +354,9 @@ def _report(scene, mesh, domain, records, n_frames, precision) -> dict:
             "lost_rays": int(sum(r["lost_rays"] for r in records)),
             "step_cap_hits": int(sum(r["step_cap_hits"] for r in records)),
             "n_inverted": int(sum(r["n_inverted"] for r in records)),
-            "min_agreement": (None if any(r["agreement"] is None for r in records) else
-                              float(min(r["agreement"] for r in records))),
+            "min_agreement": (None if not records or any(r["agreement"] is None
+                                                         for r in records)
+                              else float(min(r["agreement"] for r in records))),
             "rebuilds": int(records[-1].get("rebuilds", 0)) if records else 0,
         },
     }

@@ -74,6 +74,9 @@ class Scene:
         of the domain diagonal at ``t1``.
     check_frames, check_size : int
         The reduced frame count and image size used by ``deformtet check`` and the pytest plugin.
+    domain : (2, 3) float, optional
+        An explicit domain box (default: computed by :func:`required_domain`); the checks fail
+        when it does not hold the camera path.
     """
 
     name: str
@@ -93,6 +96,7 @@ class Scene:
     reversible_tolerance: float | None = None
     check_frames: int = 4
     check_size: int = 48
+    domain: Any = None
 
     def times(self) -> np.ndarray:
         """(frames,) float64 frame times."""
@@ -149,6 +153,8 @@ def required_domain(scene: Scene, n_sample: int = 20000, seed: int = 0) -> np.nd
     """
     import fields
 
+    if scene.domain is not None:
+        return np.asarray(scene.domain, dtype=np.float64).reshape(2, 3)
     surfs = load_surfaces(scene.surfaces)
     pts = np.concatenate([s.vertices for s in surfs])
     rng = np.random.default_rng(seed)

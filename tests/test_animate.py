@@ -1,0 +1,115 @@
+"""End-to-end animation: files, report keys, agreement, resume, the viewer."""
+import json
+
+import numpy as np
+import pytest
+
+import deformtet as dt
+import fields
+from deformtet.animate import REPORT_FRAME_KEYS, animate
+
+pytest.importorskip("tetgen", reason="the tetgen extra builds the small test scene quickly")
+
+
+def _scene(strength=0.4, frames=4):
+    return dt.Scene(
+        name="tiny_twist",
+        surfaces=["elephant.off"],
+        field=fields.Twist(axis=(0, 1, 0), radius=0.8, strength=strength).modulated(
+            fields.TimeReversal(period=1.0)),
+        camera=((0.4, 0.3, 1.2), (0.0, 0.0, 0.0)),
+        frames=frames, width=48, height=48,
+        build={"backend": "tetgen"},
+    )
+
+
+def test_small_animation_end_to_end_and_resume(tmp_path):
+    out = tmp_path / "anim"
+    res = animate(_scene(), out, progress=False)
+    assert res.rendered == [0, 1, 2, 3]
+    for i in range(4):
+        assert (out / "frames" / f"tet_{i:04d}.png").stat().st_size > 0
+    assert (out / "animation.gif").stat().st_size > 0
+    assert (out / "times.png").stat().st_size > 0
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["frames_done"] == 4
+    for fr in rep["frames"]:
+        for key in REPORT_FRAME_KEYS:
+            assert key in fr, key
+        assert fr["agreement"] >= 0.9999
+        assert fr["lost_rays"] == 0 and fr["step_cap_hits"] == 0
+        assert fr["n_inverted"] == 0
+        assert fr["kd_build_s"] is not None and fr["tet_render_s"] > 0
+    for key in ("build_s", "tet_total_s", "kd_total_s", "embree_total_s", "kd_over_tet"):
+        assert key in rep["totals"]
+    assert rep["mesh"]["n_tets"] > 0
+    # the frames moved: the middle frame differs from the first
+    import imageio.v3 as iio
+
+    a = iio.imread(out / "frames" / "tet_0000.png")
+    b = iio.imread(out / "frames" / "tet_0002.png")
+    assert (a != b).any()
+    # a second run over the same folder renders nothing again
+    before = (out / "frames" / "tet_0001.png").stat().st_mtime_ns
+    res2 = animate(_scene(), out, progress=False)
+    assert res2.rendered == []
+    assert (out / "frames" / "tet_0001.png").stat().st_mtime_ns == before
+
+
+def test_interrupted_run_resumes_from_the_last_frame(tmp_path):
+    out = tmp_path / "anim"
+    first = animate(_scene(frames=4), out, progress=False, stop_after=2)
+    assert first.rendered == [0, 1]
+    assert json.loads((out / "report.json").read_text())["frames_done"] == 2
+    res = animate(_scene(frames=4), out, progress=False)
+    assert res.rendered == [2, 3]
+    rep = json.loads((out / "report.json").read_text())
+    assert [f["frame"] for f in rep["frames"]] == [0, 1, 2, 3]
+    # the resumed frames continue from the saved state: same result as one uninterrupted run
+    whole = animate(_scene(frames=4), tmp_path / "whole", progress=False)
+    import imageio.v3 as iio
+
+    assert np.array_equal(iio.imread(out / "frames" / "tet_0003.png"),
+                          iio.imread(tmp_path / "whole" / "frames" / "tet_0003.png"))
+    assert whole.rendered == [0, 1, 2, 3]
+    # a different frame count has other frame times: nothing is reused
+    other = animate(_scene(frames=3), out, progress=False)
+    assert other.rendered == [0, 1, 2]
+
+
+def test_inverting_field_stops_before_writing_the_bad_frame(tmp_path):
+    out = tmp_path / "anim"
+    with pytest.raises(dt.InvertedMeshError, match="frame"):
+        animate(_scene(strength=60.0, frames=6), out, progress=False, baselines=False)
+    written = sorted(p.name for p in (out / "frames").glob("tet_*.png"))
+    rep = json.loads((out / "report.json").read_text())
+    # every written frame is a validated one, and the failing frame is not among them
+    assert len(written) == rep["frames_done"] < 6
+    assert all(f["n_inverted"] == 0 for f in rep["frames"])
+
+
+def test_camera_outside_the_domain_is_refused_before_output(tmp_path):
+    sc = _scene()
+    sc = dt.Scene(**{**sc.__dict__, "camera": ((50.0, 0.0, 0.0), (0, 0, 0)), "padding": 0.01})
+    # the scene's own domain always holds its camera path; a mesh built for another domain
+    # does not, and the pipeline refuses it before writing anything
+    from deformtet.animate import _check_camera_inside
+
+    mesh = dt.tetrahedralize("elephant.off", backend="tetgen")
+    with pytest.raises(dt.InputError, match="outside the tetrahedralized domain"):
+        _check_camera_inside(mesh, sc, sc.times())
+
+
+def test_view_screenshot_off_screen(tmp_path):
+    pytest.importorskip("pyvista")
+    from deformtet.cli import main
+
+    png = tmp_path / "view.png"
+    mesh = dt.tetrahedralize("elephant.off", backend="tetgen")
+    mesh.save(tmp_path / "m.npz")
+    assert main(["view", str(tmp_path / "m.npz"), "--screenshot", str(png)]) == 0
+    import imageio.v3 as iio
+
+    img = iio.imread(png)
+    assert img.ndim == 3 and img.shape[0] > 100
+    assert img.reshape(-1, img.shape[2]).std(axis=0).max() > 5  # not a blank image
