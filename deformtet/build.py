@@ -63,7 +63,7 @@ FTETWILD_DEFAULTS = {
 BACKENDS = ("auto", "tetgen", "ftetwild")
 
 #: Bumped whenever a change of the build code changes its output (invalidates the cache).
-_CACHE_FORMAT = 4
+_CACHE_FORMAT = 5
 
 
 class BackendError(RuntimeError):
@@ -361,7 +361,7 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
         points, n_moves = smooth_free_vertices(points, prelim.tets, fixed, n_passes=n_smooth)
         extra["smooth_moves"] = n_moves
     mesh = TetMesh.from_tets(points, tets, labels, constrained_faces=faces[scene],
-                             constrained_ids=ids[scene])
+                             constrained_ids=ids[scene], reorder=True)
     extra.update({"switches": switches, "surface_error": {"hausdorff_rel": 0.0, "mean_rel": 0.0,
                                                           "exact": True}})
     return mesh, extra
@@ -399,7 +399,10 @@ def _build_ftetwild(surfaces, domain, options, isolate, progress):
     from ._manifold import make_manifold
 
     labels, relabelled = make_manifold(points, tets, labels)
-    mesh = TetMesh.from_tets(points, tets, labels)
+    mesh = TetMesh.from_tets(points, tets, labels, reorder=True)
+    inv = np.empty(len(tets), dtype=np.int64)
+    inv[mesh.tet_order] = np.arange(len(tets))
+    relabelled = np.sort(inv[relabelled])
     from .metrics import surface_error
 
     err = surface_error(mesh, surfaces)

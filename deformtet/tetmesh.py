@@ -71,6 +71,27 @@ def _match_faces(tets: np.ndarray):
     return neighbors.reshape(m, 4).astype(np.int32), inv.reshape(m, 4), len(uniq)
 
 
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Spread the low 21 bits of v so that two zero bits separate each (for Morton codes)."""
+    v = v.astype(np.uint64) & np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
+
+
+def morton_order(xyz: np.ndarray) -> np.ndarray:
+    """Permutation sorting points (n, 3) along a Morton (Z-order) curve of their bounding box."""
+    lo = xyz.min(axis=0)
+    ext = np.maximum(xyz.max(axis=0) - lo, 1e-300)
+    q = np.clip(((xyz - lo) / ext * (2**21 - 1)).astype(np.int64), 0, 2**21 - 1)
+    code = (_spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1))
+            | (_spread_bits(q[:, 2]) << np.uint64(2)))
+    return np.argsort(code, kind="stable")
+
+
 def signed_volumes(points: np.ndarray, tets: np.ndarray) -> np.ndarray:
     """Signed volume of every tet, (m,) float64 (positive for the TetMesh orientation)."""
     p = points[tets]
@@ -136,7 +157,7 @@ class TetMesh:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_tets(cls, points, tets, labels, *, constrained_faces=None, constrained_ids=None,
-                  stats=None) -> "TetMesh":
+                  stats=None, reorder: bool = False) -> "TetMesh":
         """Assemble a TetMesh from raw arrays.
 
         Parameters
@@ -154,6 +175,11 @@ class TetMesh:
             Surface id of each explicit constrained triangle (default: the larger label beside it).
         stats : dict, optional
             Extra entries for ``stats``.
+        reorder : bool
+            Sort points and tets along a Morton curve, so that tets and vertices that are close
+            in space are close in memory (the walk and the validation touch far fewer cache
+            lines). ``mesh.tet_order[i]`` is then the input index of tet ``i`` and
+            ``mesh.point_order[j]`` that of point ``j``.
         """
         from .predicates import orient_tets
 
@@ -178,6 +204,18 @@ class TetMesh:
             )
         neg = signs < 0
         tets[neg, 2], tets[neg, 3] = tets[neg, 3].copy(), tets[neg, 2].copy()
+        point_order = tet_order = None
+        if reorder:
+            point_order = morton_order(points)
+            inv = np.empty(len(points), dtype=np.int64)
+            inv[point_order] = np.arange(len(points))
+            points = points[point_order]
+            tets = inv[tets]
+            if constrained_faces is not None:
+                constrained_faces = inv[np.asarray(constrained_faces, dtype=np.int64)]
+            tet_order = morton_order(points[tets].mean(axis=1))
+            tets = tets[tet_order]
+            labels = labels[tet_order]
 
         neighbors, face_id, n_faces = _match_faces(tets)
         m = len(tets)
@@ -219,6 +257,8 @@ class TetMesh:
 
         mesh = cls(points, tets, neighbors, constrained, labels, tri_of_face, surface_faces,
                    surface_ids)
+        mesh.point_order = point_order
+        mesh.tet_order = tet_order
         mesh.stats.update(mesh._basic_stats(face_id, n_faces))
         mesh.stats.update(stats or {})
         return mesh
