@@ -198,7 +198,7 @@ def _plc(surfaces: list[Surface], domain: np.ndarray, box_divisions=1):
 def _estimate_seconds(backend: str, n_tri: int, options: dict) -> float:
     """A rough run-time estimate for the progress display (measured on 2 cores)."""
     if backend == "tetgen":
-        return 5e-5 * n_tri + (3e-4 * n_tri if options.get("quality") else 0.0)
+        return 5e-5 * n_tri + (6e-4 * n_tri if options.get("quality") else 0.0)
     return 2e-3 * n_tri + 5.0
 
 
