@@ -263,8 +263,10 @@ def _clip_bbox(ax, ay, az, bx, by, bz, cx, cy, cz, l0, l1, l2, h0, h1, h2, eps, 
 @njit([Tuple((f8, f8, b1))(f8[::1], i8[::1], i8, i8, i8, f8, f8, f8, f8, f8, f8, f8, f8)],
       cache=True)
 def _sweep_axis(pos, code, s, n, ntri, lo_k, hi_k, e1, e2, inv_sa, kt, ki, lam):
-    """Evaluate every candidate plane of one axis from its sorted events (Wald and Havran 2006,
-    Algorithm 3). Returns (best cost, plane, planar triangles go left)."""
+    """Evaluate every candidate plane of one axis from its position-sorted events (Wald and
+    Havran 2006, Algorithm 3; evaluated at the last event of each group of equal position).
+    Returns (best cost, plane, planar triangles go left). Same logic as inlined in
+    ``_sweep_core``."""
     best = np.inf
     best_p = 0.0
     best_left = True
@@ -272,36 +274,35 @@ def _sweep_axis(pos, code, s, n, ntri, lo_k, hi_k, e1, e2, inv_sa, kt, ki, lam):
         return best, best_p, best_left
     nl = 0
     nr = ntri
-    i = s
+    pe = 0
+    pp = 0
+    ps = 0
     e = s + n
-    while i < e:
-        p = pos[i]
+    for q in range(s, e):
+        ty = code[q] & 3
+        pe += ty == _END
+        pp += ty == _PLANAR
+        ps += ty == _START
+        pa = pos[q]
+        if q + 1 < e and pos[q + 1] == pa:
+            continue
+        nr -= pp + pe
+        if lo_k < pa and pa < hi_k:
+            cl = _sah(lo_k, hi_k, e1, e2, pa, nl + pp, nr, inv_sa, kt, ki, lam)
+            if cl < best:
+                best = cl
+                best_p = pa
+                best_left = True
+            if pp > 0:
+                cr = _sah(lo_k, hi_k, e1, e2, pa, nl, nr + pp, inv_sa, kt, ki, lam)
+                if cr < best and cr < cl:
+                    best = cr
+                    best_p = pa
+                    best_left = False
+        nl += ps + pp
         pe = 0
         pp = 0
         ps = 0
-        while i < e and pos[i] == p and (code[i] & 3) == _END:
-            pe += 1
-            i += 1
-        while i < e and pos[i] == p and (code[i] & 3) == _PLANAR:
-            pp += 1
-            i += 1
-        while i < e and pos[i] == p and (code[i] & 3) == _START:
-            ps += 1
-            i += 1
-        nr -= pp + pe
-        if lo_k < p and p < hi_k:
-            cl = _sah(lo_k, hi_k, e1, e2, p, nl + pp, nr, inv_sa, kt, ki, lam)
-            cr = _sah(lo_k, hi_k, e1, e2, p, nl, nr + pp, inv_sa, kt, ki, lam)
-            if cl <= cr:
-                if cl < best:
-                    best = cl
-                    best_p = p
-                    best_left = True
-            elif cr < best:
-                best = cr
-                best_p = p
-                best_left = False
-        nl += ps + pp
     return best, best_p, best_left
 
 
