@@ -219,10 +219,13 @@ def report(one, many, args):
         k1 = r1["kd"]["sah+clip"]
         kn = rn["kd"]["sah+clip"]
         e1, en = r1["embree"], rn["embree"]
-        print(f"{r1['model']:15s} sah+clip: build {k1['build_s'] / (e1['copy_s'] + e1['build_s']):6.1f}x"
+        eb1 = e1["copy_s"] + e1["build_s"]
+        ebn = en["copy_s"] + en["build_s"]
+        print(f"{r1['model']:15s} sah+clip: build 1T {k1['build_s'] / eb1:6.1f}x"
               f"  trace 1T {k1['trace_s'] / e1['trace_s']:5.2f}x  trace nT "
               f"{kn['trace_s'] / en['trace_s']:5.2f}x  frame 1T "
-              f"{(k1['build_s'] + k1['trace_s']) / (e1['copy_s'] + e1['build_s'] + e1['trace_s']):5.1f}x")
+              f"{(k1['build_s'] + k1['trace_s']) / (eb1 + e1['trace_s']):5.1f}x  frame nT "
+              f"{(kn['build_s'] + kn['trace_s']) / (ebn + en['trace_s']):5.1f}x")
 
 
 def main():

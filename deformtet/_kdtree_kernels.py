@@ -1202,7 +1202,8 @@ def _stitch(split, info, count, leaf_tris, task_node, sub_split, sub_info, sub_c
 
 
 def pack_nodes(split, info, count):
-    """(m, 2) int64: ``[info, count]`` for a leaf, ``[info, bits of split]`` for an interior node."""
+    """(m, 2) int64: ``[info, count]`` for a leaf, ``[info, bits of split]`` for an interior
+    node."""
     nodes = np.empty((len(info), 2), dtype=np.int64)
     nodes[:, 0] = info
     leaf = (info & 3) == LEAF

@@ -221,7 +221,8 @@ def test_kdtree_grid_aligned_exact_rays(method, clip):
     # kind 2: from an integer point anywhere above
     d[kind == 0] = [0.0, -1.0, 0.0]
     d[kind == 1] = unit(np.array([0.0, -1.0, 1.0]))
-    src = np.column_stack([rng.integers(-2, 9, n), np.full(n, 5), rng.integers(-2, 9, n)]).astype(float)
+    src = np.column_stack([rng.integers(-2, 9, n), np.full(n, 5),
+                           rng.integers(-2, 9, n)]).astype(float)
     d[kind == 2] = unit(tgt[kind == 2] - src[kind == 2])
     o = np.where((kind == 2)[:, None], src, tgt - 6.0 * d)
     t, face = brute_force_intersect(v, f, o, d)
