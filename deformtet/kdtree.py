@@ -54,6 +54,8 @@ def _build_parallel(tv, core, consts, extra, cutoff, threads):
      t_box) = core(tv, tb, rec, tb, root, 0, inv_root, clip, kt, ki, lam, max_depth, eps,
                    *extra, cutoff)
     k = len(t_node)
+    if k == 0:  # nothing small enough to hand out (e.g. a pile of coincident triangles)
+        return split, info, count, leaf_tris, root[:3].copy(), root[3:].copy(), st
 
     def run(j):
         a, b = t_off[j], t_off[j + 1]
@@ -67,7 +69,10 @@ def _build_parallel(tv, core, consts, extra, cutoff, threads):
     subs = [done[j] for j in range(k)]
     node_off = np.concatenate([[0], np.cumsum([len(r[1]) for r in subs])]).astype(np.int64)
     leaf_off = np.concatenate([[0], np.cumsum([len(r[3]) for r in subs])]).astype(np.int64)
-    cat = (lambda i, dt: np.concatenate([r[i] for r in subs]).astype(dt)) if k else None
+
+    def cat(i, dt):
+        return np.concatenate([r[i] for r in subs]).astype(dt)
+
     o_split, o_info, o_count, o_leaf = _k._stitch(
         split, info, count, leaf_tris, t_node, cat(0, np.float64), cat(1, np.int64),
         cat(2, np.int32), cat(3, np.int32), node_off, leaf_off)

@@ -443,3 +443,17 @@ def test_parallel_build_is_the_serial_tree(monkeypatch, method, clip):
                                              sb.n_references, sb.max_depth, sb.n_depth_limited,
                                              sb.work)
     assert sa.sah_cost == pytest.approx(sb.sah_cost, rel=1e-12)
+
+
+def test_parallel_build_without_subtrees_and_unused_vertices(monkeypatch):
+    """Coincident triangles cannot be split (no subtree tasks); unused far vertices (as in a tet
+    mesh's point array) do not enter the bounds."""
+    import deformtet.kdtree as kd
+    monkeypatch.setattr(kd, "_MIN_TASK_TRIANGLES", 4)
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [50.0, 50.0, 50.0]])
+    f = np.tile([[0, 1, 2]], (40, 1))
+    tree = KdTree.build(v, f, n_threads=2)
+    assert tree.stats.n_nodes == 1 and tree.stats.n_references == 40
+    np.testing.assert_array_equal(tree.bounds, [[0, 0, 0], [1, 1, 0]])
+    t, face = tree.intersect([[0.2, 0.2, 1.0]], [[0.0, 0.0, -1.0]])
+    assert t[0] == 1.0 and 0 <= face[0] < 40
