@@ -71,8 +71,9 @@ class EmbreeScene:
     ----------
     timings : dict
         ``copy`` (seconds to make the float32/int32 copies), ``build`` (scene creation and the
-        commit forced by a first query), and after each :meth:`intersect` call ``trace`` (Embree's
-        query only) and ``refine`` (the float64 re-evaluation of ``t``).
+        commit forced by a first query), and after each :meth:`intersect` call ``trace``
+        (Embree's query, with the float32 copy of the rays) and ``refine`` (the float64
+        re-evaluation of ``t``).
     """
 
     def __init__(self, vertices, faces, *, robust: bool = True):
@@ -157,12 +158,12 @@ class EmbreeScene:
             self.timings["trace"] = 0.0
             self.timings["refine"] = 0.0
             return np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
+        threads = _default_threads() if n_threads is None else int(n_threads)
+        threads = max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
+        t0 = time.perf_counter()  # the trace time includes the float32 copy of the rays
         o32 = np.ascontiguousarray(o, dtype=np.float32)
         d32 = np.ascontiguousarray(d, dtype=np.float32)
         tm32 = np.minimum(tm, _EMBREE_MISS_T).astype(np.float32)
-        threads = _default_threads() if n_threads is None else int(n_threads)
-        threads = max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
-        t0 = time.perf_counter()
         if threads == 1:
             prim, tfar = self._run(o32, d32, tm32)
         else:
