@@ -164,7 +164,7 @@ def elephant_scene():
     eye = np.array([0.35, 0.3, 1.1])
     dom = [np.minimum(lo, eye) - 0.1, np.maximum(hi, eye) + 0.1]
     mesh = dt.tetrahedralize(s, backend="tetgen", quality=True, domain=dom)
-    cam = Camera(eye, (lo + hi) / 2, fov_deg=45, width=128, height=128)
+    cam = Camera(eye, (lo + hi) / 2, fov_deg=45, width=256, height=256)
     return mesh, cam
 
 
@@ -172,10 +172,10 @@ def test_render_matches_kdtree_and_embree(elephant_scene):
     mesh, cam = elephant_scene
     light = (1.0, 2.0, 1.5)
     r = render(mesh, cam, light=light, cost_image=True)
-    assert r.image.shape == (128, 128, 3) and r.image.dtype == np.uint8
+    assert r.image.shape == (256, 256, 3) and r.image.dtype == np.uint8
     assert r.lost == 0 and r.step_cap_hits == 0
     assert (r.face >= 0).mean() > 0.1  # the model is in view
-    assert r.cost.shape == (128, 128, 3)
+    assert r.cost.shape == (256, 256, 3)
     kd = KdTree.build(mesh.points, mesh.surface_faces)
     k = render(mesh, cam, light=light, accelerator=kd)
     assert (r.face == k.face).mean() >= 0.9999

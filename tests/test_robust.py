@@ -128,3 +128,26 @@ def test_non_manifold_and_overlapping_objects(tmp_path):
     check_orientation(m)
     check_neighbors(m)
     assert set(np.unique(m.labels)) >= {0, 1, 2, 3}
+
+
+@pytest.mark.parametrize("name", ["knot.off", "fandisk.off"])
+def test_default_build_of_other_shipped_meshes(name, tmp_path):
+    m = dt.tetrahedralize(name, cache_dir=tmp_path)
+    s = load_surface(name)
+    _valid(m, [s])
+    if dt.has_tetgen():
+        assert m.stats["backend"] == "tetgen"
+
+
+def test_non_manifold_edge_goes_to_the_robust_path(tmp_path):
+    """Two closed tetrahedra sharing one edge: that edge has four faces (non-manifold)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0.4, 1],
+                  [0.5, -1, 0.1], [0.5, -0.4, -1]], float)
+    f = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2],
+                  [0, 1, 4], [0, 5, 1], [1, 5, 4], [0, 4, 5]])
+    m = dt.tetrahedralize((v, f), cache_dir=tmp_path, **FAST)
+    assert m.stats["backend"] == "ftetwild"
+    assert "open or non-manifold" in m.stats["backend_reason"]
+    check_orientation(m)
+    check_neighbors(m)
+    assert (m.labels > 0).any()
