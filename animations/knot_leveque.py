@@ -1,7 +1,9 @@
 """The LeVeque / Enright reversible deformation flow on the Knot.
 
 The flow stretches the knot into thin swirls up to t = T/2 and brings every point back at t = T:
-the rendered shape returns to its start, and the pytest plugin checks it does.
+the rendered shape returns to its start, and the pytest plugin checks it does. On the default
+(TetGen) mesh the flow is kept at strength 0.1: at 0.25 a tet inverts at frame 7 there, while an
+fTetWild mesh (build={"backend": "ftetwild"}) takes 0.25 with a minimum volume ratio of 0.11.
 
     python animations/knot_leveque.py [--frames N] [--size W] [--out DIR]
 """
@@ -11,7 +13,7 @@ import deformtet as dt
 
 
 def scene() -> dt.Scene:
-    flow = fields.LeVeque(center=(0.0, 0.0, 0.0), radius=1.4, period=2.0, strength=0.25)
+    flow = fields.LeVeque(center=(0.0, 0.0, 0.0), radius=1.4, period=2.0, strength=0.1)
     return dt.Scene(
         name="knot_leveque",
         surfaces=["knot.off"],
@@ -20,7 +22,7 @@ def scene() -> dt.Scene:
         frames=40, t0=0.0, t1=2.0,
         width=384, height=384, fov_deg=45.0,
         reversible_tolerance=1e-6,
-        build={"backend": "ftetwild"},
+        build={"backend": "auto"},
         check_frames=5, check_size=40,
     )
 
