@@ -1,0 +1,351 @@
+"""Ray tracing by walking the tets of a constrained tetrahedralization.
+
+A ray starts in the tet that contains its origin and steps to the neighbour across its exit face
+until it leaves through a constrained face (a hit) or through the domain boundary (a miss).  The
+exit face is decided from exact, consistently oriented edge signs (see ``docs/walk.md`` and
+``deformtet._walk_kernels``), so no ray is lost between tets, none loops and none steps back.
+
+Public functions
+----------------
+locate(mesh, points, start=None)        tet containing each point (visibility walk)
+intersect(mesh, origins, directions)    (t, face, steps) for arbitrary rays, plus counters
+TetWalk(mesh)                           the walk behind the accelerator interface
+                                        ``intersect(origins, directions, t_max) -> (t, face)``
+"""
+from __future__ import annotations
+
+import time
+import weakref
+
+import numpy as np
+
+from . import _walk_kernels as _k
+
+#: Guard against cycles (only a tet inverted by rounding could create one).  A ray through a
+#: mesh of m well-shaped tets visits on the order of m**(1/3) of them.
+DEFAULT_STEP_CAP = 100_000
+
+PRECISIONS = ("float64", "float32")
+
+# id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
+# the tets array, so they share the layout
+_TOPOLOGY_CACHE: dict = {}
+
+
+def _check_precision(precision) -> str:
+    p = np.dtype(precision).name if not isinstance(precision, str) else precision
+    if p not in PRECISIONS:
+        raise ValueError(f"precision must be 'float64' or 'float32', got {precision!r}")
+    return p
+
+
+class _Topology:
+    """Flat walk layout of a TetMesh topology (shared by every frame of a deforming mesh).
+
+    rec : (m, 8) int32
+        Per tet: 4 vertex ids, then per local face a code: ``4 * neighbour + face index in the
+        neighbour`` (>= 0), -1 on an unconstrained domain-boundary face, ``-2 - tri`` on a
+        constrained face (``tri`` indexes ``mesh.surface_faces``).
+    nbr : (m, 4) int32
+        Plain neighbours (-1 on the boundary), for point location and start searches.
+    """
+
+    def __init__(self, mesh):
+        tets = np.asarray(mesh.tets, dtype=np.int64)
+        nbr = np.asarray(mesh.neighbors, dtype=np.int64)
+        m = len(tets)
+        if m >= 2**29:
+            raise ValueError(f"{m} tets is more than the walk layout holds (2**29); split the scene")
+        i = np.repeat(np.arange(m), 4)
+        j = nbr.reshape(-1)
+        valid = j >= 0
+        back = np.argmax(nbr[j[valid]] == i[valid, None], axis=1)
+        code = np.full(m * 4, -1, dtype=np.int64)
+        code[valid] = 4 * j[valid] + back
+        con = np.asarray(mesh.constrained).reshape(-1)
+        tri = np.asarray(mesh.tri_of_face, dtype=np.int64).reshape(-1)
+        code[con] = -2 - tri[con]
+        self.rec = np.ascontiguousarray(np.hstack([tets, code.reshape(m, 4)]), dtype=np.int32)
+        self.nbr = np.ascontiguousarray(nbr, dtype=np.int32)
+        self.n_tets = m
+        self.n_points = len(mesh.points)
+
+
+def _topology(mesh) -> _Topology:
+    key = mesh.tets
+    entry = _TOPOLOGY_CACHE.get(id(key))
+    if entry is not None and entry[0]() is key and entry[1].n_points == len(mesh.points):
+        return entry[1]
+    topo = _Topology(mesh)
+    k = id(key)
+    _TOPOLOGY_CACHE[k] = (weakref.ref(key, lambda _r, k=k: _TOPOLOGY_CACHE.pop(k, None)), topo)
+    return topo
+
+
+def _points(mesh, precision: str) -> np.ndarray:
+    if precision == "float32":
+        return np.ascontiguousarray(mesh.points, dtype=np.float32)
+    return np.ascontiguousarray(mesh.points, dtype=np.float64)
+
+
+def _as_points(a, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 1 and a.shape == (3,):
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (n, 3) or (3,), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} contain NaN or inf; pass finite coordinates")
+    return np.ascontiguousarray(a)
+
+
+# ----------------------------------------------------------------------------- location
+def _locate_layout(topo: _Topology, pts64: np.ndarray, q: np.ndarray, start: int) -> np.ndarray:
+    n = len(q)
+    out = np.empty(n, dtype=np.int64)
+    status = np.empty(n, dtype=np.int64)
+    max_steps = max(1000, 4 * topo.n_tets)
+    _k._locate_points(topo.rec, topo.nbr, pts64, q, int(start), max_steps, out, status)
+    outside = np.flatnonzero(status == 1)
+    # a capped walk (possible in a non-Delaunay mesh only in theory): brute force instead
+    for i in np.flatnonzero(status == 2):
+        inside = np.empty(topo.n_tets, dtype=np.bool_)
+        _k._contains_all(topo.rec, pts64, q[i, 0], q[i, 1], q[i, 2], inside)
+        hit = np.flatnonzero(inside)
+        if len(hit):
+            out[i] = hit[0]
+        else:
+            outside = np.append(outside, i)
+    if len(outside):
+        i = int(outside[0])
+        lo, hi = pts64.min(axis=0), pts64.max(axis=0)
+        raise ValueError(
+            f"{len(outside)} point(s) lie outside the tetrahedralized domain, e.g. {q[i].tolist()} "
+            f"(domain bounds {lo.tolist()} .. {hi.tolist()}); move the camera / ray origins "
+            "inside the domain or build the mesh with a larger domain box"
+        )
+    return out
+
+
+def locate(mesh, points, start=None):
+    """Tet containing each point, by a stochastic visibility walk from ``start``.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    points : (k, 3) float64 or (3,) float64
+    start : int, optional
+        Tet to start walking from (e.g. last frame's answer); default the middle tet.
+
+    Returns
+    -------
+    (k,) int64 tet indices, or an int for a single (3,) point.  A point on a shared face, edge or
+    vertex gets one of the tets around it.
+
+    Raises
+    ------
+    ValueError
+        If a point lies outside the domain.
+    """
+    single = np.asarray(points).shape == (3,)
+    q = _as_points(points, "points")
+    topo = _topology(mesh)
+    if start is None:
+        start = topo.n_tets // 2
+    if not 0 <= int(start) < topo.n_tets:
+        raise ValueError(f"start tet {start} is out of range [0, {topo.n_tets})")
+    out = _locate_layout(topo, _points(mesh, "float64"), q, int(start))
+    return int(out[0]) if single else out
+
+
+# ----------------------------------------------------------------------------- tracing
+class TraceResult(tuple):
+    """``(t, face, steps)`` of :func:`intersect`, with the failure counters as attributes.
+
+    Unpacks as a 3-tuple: ``t, face, steps = intersect(...)``.
+
+    Attributes
+    ----------
+    t : (n,) float64
+        Distance to the hit, inf for a miss.
+    face : (n,) int64
+        Index into ``mesh.surface().faces`` (``mesh.surface_faces``), -1 for a miss.
+    steps : (n,) int32
+        Tets visited by each ray.
+    lost : int
+        Rays for which no start tet pierced by the ray was found (reported as misses).
+    step_cap_hits : int
+        Rays stopped by the step cap (reported as misses).
+    start_searches : int
+        Rays whose origin lies on the boundary of its located tet, so that a neighbourhood
+        search picked the start tet (not a failure; a diagnostic).
+    seconds : float
+        Wall time of the trace kernel.
+    """
+
+    def __new__(cls, t, face, steps, *, lost=0, step_cap_hits=0, start_searches=0, seconds=0.0,
+                status=None):
+        self = super().__new__(cls, (t, face, steps))
+        self.lost = int(lost)
+        self.step_cap_hits = int(step_cap_hits)
+        self.start_searches = int(start_searches)
+        self.seconds = float(seconds)
+        self.status = status
+        return self
+
+    t = property(lambda self: self[0])
+    face = property(lambda self: self[1])
+    steps = property(lambda self: self[2])
+
+
+def _check_dirs(d: np.ndarray) -> None:
+    nrm = np.linalg.norm(d, axis=1)
+    bad = np.abs(nrm - 1.0) > 1e-6
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"directions must be unit vectors; direction {i} has length {nrm[i]:.6g} "
+            "(normalize them: d / np.linalg.norm(d, axis=1, keepdims=True))"
+        )
+
+
+def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
+                    ignore_tri=None):
+    n = len(dirs)
+    if start_face is None:
+        start_face = np.full(n, -1, np.int8)
+    if ignore_tri is None:
+        ignore_tri = np.full(n, -1, np.int64)
+    out_t = np.empty(n, np.float64)
+    out_face = np.empty(n, np.int64)
+    out_steps = np.empty(n, np.int32)
+    out_status = np.empty(n, np.int8)
+    out_tet = np.empty(n, np.int64)
+    out_lface = np.empty(n, np.int64)
+    out_bary = np.empty((n, 3), np.float64)
+    out_vid = np.empty((n, 3), np.int64)
+    t0 = time.perf_counter()
+    searched = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins, dirs,
+                              start, start_face, ignore_tri, t_max, int(step_cap), out_t, out_face, out_steps,
+                              out_status, out_tet, out_lface, out_bary, out_vid)
+    sec = time.perf_counter() - t0
+    return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
+                lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched), seconds=sec)
+
+
+def _broadcast_rays(origins, directions):
+    o = _as_points(origins, "origins")
+    d = _as_points(directions, "directions")
+    if len(o) == 1 and len(d) > 1:
+        o = np.broadcast_to(o, d.shape)
+    if o.shape != d.shape:
+        raise ValueError(f"origins {o.shape} and directions {d.shape} must have the same shape")
+    _check_dirs(d)
+    return np.ascontiguousarray(o), d
+
+
+def _start_tets(topo, pts64, o, start_hint):
+    uniq, inv = np.unique(o, axis=0, return_inverse=True)
+    hint = topo.n_tets // 2 if start_hint is None else int(start_hint)
+    tets = _locate_layout(topo, pts64, uniq, hint)
+    return tets[inv.reshape(-1)], tets
+
+
+def intersect(mesh, origins, directions, *, precision="float64", t_max=None, step_cap=None,
+              start_tet=None) -> TraceResult:
+    """Trace rays through the tet mesh to the first constrained face.
+
+    Each distinct origin is located once (visibility walk); every ray then walks from its
+    origin's tet.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    origins : (n, 3) float64 or (3,) float64
+        Inside the domain.
+    directions : (n, 3) float64
+        Unit vectors.
+    precision : {"float64", "float32"}
+        float32 walks float32 vertex positions (exact signs for the float32 projection).
+    t_max : float or (n,) float64, optional
+        Hits farther than this are reported as misses.
+    step_cap : int, optional
+        Maximum tets per ray (default ``DEFAULT_STEP_CAP``); hits of the cap are counted.
+    start_tet : int, optional
+        Where the location walk starts (e.g. the previous frame's origin tet).
+
+    Returns
+    -------
+    TraceResult
+        ``(t (n,) float64 inf = miss, face (n,) int64 -1 = miss, steps (n,) int32)`` with
+        ``lost``, ``step_cap_hits``, ``start_searches`` and ``seconds`` attributes.
+    """
+    precision = _check_precision(precision)
+    o, d = _broadcast_rays(origins, directions)
+    topo = _topology(mesh)
+    pts64 = _points(mesh, "float64")
+    start, _ = _start_tets(topo, pts64, o, start_tet)
+    tm = _t_max_array(t_max, len(d))
+    cap = DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
+    pts = pts64 if precision == "float64" else _points(mesh, "float32")
+    r = _trace_prepared(topo, pts, precision, o, d, start, tm, cap)
+    st = r["status"]
+    return TraceResult(r["t"], r["face"], r["steps"], lost=int((st == _k.ST_LOST).sum()),
+                       step_cap_hits=int((st == _k.ST_CAP).sum()), start_searches=r["searched"],
+                       seconds=r["seconds"], status=st)
+
+
+def _t_max_array(t_max, n):
+    if t_max is None:
+        return np.full(n, np.inf)
+    tm = np.broadcast_to(np.asarray(t_max, dtype=np.float64), (n,))
+    if np.isnan(tm).any():
+        raise ValueError("t_max contains NaN; use inf for 'no limit'")
+    return np.ascontiguousarray(tm)
+
+
+class TetWalk:
+    """The tet walk behind the common accelerator interface.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    precision : {"float64", "float32"}
+    step_cap : int, optional
+
+    Attributes
+    ----------
+    lost, step_cap_hits : int
+        Counters of the last :meth:`intersect` call.
+    """
+
+    def __init__(self, mesh, precision="float64", step_cap=None):
+        self.mesh = mesh
+        self.precision = _check_precision(precision)
+        self.step_cap = step_cap
+        self.lost = 0
+        self.step_cap_hits = 0
+
+    def bounds(self) -> np.ndarray:
+        """(2, 3) float64 bounds of the domain."""
+        return self.mesh.bounds
+
+    def intersect(self, origins, directions, t_max=None):
+        """Nearest hit of each ray.
+
+        Parameters
+        ----------
+        origins : (n, 3) float64
+        directions : (n, 3) float64, unit
+        t_max : float or (n,) float64, optional
+
+        Returns
+        -------
+        t : (n,) float64, inf for a miss
+        face : (n,) int64, index into ``mesh.surface().faces``, -1 for a miss
+        """
+        r = intersect(self.mesh, origins, directions, precision=self.precision, t_max=t_max,
+                      step_cap=self.step_cap)
+        self.lost = r.lost
+        self.step_cap_hits = r.step_cap_hits
+        return r.t, r.face
