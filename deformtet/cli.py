@@ -1,0 +1,156 @@
+"""Command line: ``deformtet build | animate | view | bench | check``."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _cmd_build(args) -> int:
+    import deformtet as dt
+
+    options = {}
+    for item in args.option or []:
+        key, _, value = item.partition("=")
+        try:
+            options[key] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key] = value
+    mesh = dt.tetrahedralize(args.surfaces, backend=args.backend, quality=not args.cdt,
+                             cache=not args.no_cache, progress=True, **options)
+    if args.out:
+        mesh.save(args.out)
+    s = mesh.stats
+    rows = ["backend", "backend_reason", "build_seconds", "cache_hit", "n_points", "n_tets",
+            "n_constrained_faces", "weight", "min_dihedral_deg", "n_slivers", "surface_error"]
+    for key in rows:
+        if key in s:
+            print(f"{key:>20}: {s[key]}")
+    if args.out:
+        print(f"{'saved':>20}: {args.out}")
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    from .animate import animate, print_table
+    from .scene import load_scene_script
+
+    scene = load_scene_script(args.script)
+    res = animate(scene, args.out or f"out/{scene.name}", frames=args.frames, size=args.size,
+                  baselines=not args.no_baselines, policy=args.policy,
+                  cost_images=args.cost, kd_frames=args.kd_frames, precision=args.precision)
+    print_table(res.report)
+    print(f"outputs in {res.out}/ (frames/, animation.gif, report.json, times.png)")
+    return 0
+
+
+def _load_mesh_or_scene(target, frame):
+    """A saved TetMesh (npz), a mesh file to build, or a scene script (deformed to a frame)."""
+    from pathlib import Path
+
+    import deformtet as dt
+
+    p = Path(target)
+    if p.suffix == ".npz":
+        return dt.TetMesh.load(p), None
+    if p.suffix == ".py":
+        import fields
+
+        from .animate import build_scene_mesh
+        from .scene import load_scene_script
+
+        scene = load_scene_script(p)
+        mesh, _ = build_scene_mesh(scene)
+        times = scene.times()
+        k = min(max(int(frame or 0), 0), len(times) - 1)
+        pts = mesh.points
+        for a, b in zip(times[:k], times[1:k + 1]):
+            pts = fields.advect(scene.field, pts, a, b)
+        return mesh, pts
+    return dt.tetrahedralize(target), None
+
+
+def _cmd_view(args) -> int:
+    from .view import show
+
+    mesh, pts = _load_mesh_or_scene(args.target, args.frame)
+    img = show(mesh, pts, clip=args.clip, clip_at=args.clip_at, color_by=args.color,
+               screenshot=args.screenshot)
+    if args.screenshot:
+        print(f"wrote {args.screenshot} ({img.shape[1]}x{img.shape[0]})")
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from .check import check_scene, format_table
+    from .scene import load_scene_script
+
+    all_ok = True
+    results = []
+    for script in args.scripts:
+        try:
+            scene = load_scene_script(script)
+        except Exception as exc:  # noqa: BLE001 - one broken script does not hide the others
+            print(f"{script}: could not be loaded: {type(exc).__name__}: {exc}")
+            all_ok = False
+            continue
+        res = check_scene(scene, frames=args.frames, size=args.size)
+        results.extend(res)
+        all_ok &= all(r.ok for r in res)
+    print(format_table(results))
+    return 0 if all_ok else 1
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="deformtet", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("build", help="tetrahedralize surfaces (cached) and print the stats")
+    b.add_argument("surfaces", nargs="+", help="mesh files, or names of shipped meshes "
+                                               "(elephant.off, armadillo.off, ...)")
+    b.add_argument("--backend", default="auto", choices=["auto", "tetgen", "ftetwild"])
+    b.add_argument("--cdt", action="store_true", help="tetgen: constrained Delaunay, no quality")
+    b.add_argument("--option", "-O", action="append", metavar="KEY=VALUE",
+                   help="backend option, e.g. -O epsilon=0.002 -O edge_length=0.1")
+    b.add_argument("--no-cache", action="store_true")
+    b.add_argument("--out", help="save the TetMesh (npz)")
+    b.set_defaults(func=_cmd_build)
+
+    a = sub.add_parser("animate", help="run a scene script: build once, deform, validate, "
+                                       "render every frame; compare with kd-tree and Embree")
+    a.add_argument("script", help="an animation script, e.g. animations/armadillo_twist.py")
+    a.add_argument("--frames", type=int, help="override the scene's frame count")
+    a.add_argument("--size", type=int, help="override the image size (square)")
+    a.add_argument("--out", help="output folder (default out/<scene name>)")
+    a.add_argument("--no-baselines", action="store_true", help="skip the kd-tree and Embree")
+    a.add_argument("--policy", choices=["stop", "substep", "rebuild"])
+    a.add_argument("--cost", action="store_true", help="write cost (tets/nodes visited) images")
+    a.add_argument("--kd-frames", action="store_true", help="write the kd-tree's images too")
+    a.add_argument("--precision", default="float64", choices=["float64", "float32"])
+    a.set_defaults(func=_cmd_animate)
+
+    v = sub.add_parser("view", help="show a tet mesh cutaway (pyvista)")
+    v.add_argument("target", help="a scene script (.py), a saved TetMesh (.npz) or a mesh file")
+    v.add_argument("--frame", type=int, default=0, help="scene frame to show (deformed)")
+    v.add_argument("--clip", default="x", choices=["x", "y", "z", "none"])
+    v.add_argument("--clip-at", type=float, default=0.5)
+    v.add_argument("--color", default="labels", choices=["labels", "quality", "volume_ratio"])
+    v.add_argument("--screenshot", help="render off-screen to this PNG (no display needed)")
+    v.set_defaults(func=_cmd_view)
+    c = sub.add_parser("check", help="check scene scripts (valid frames, walk = kd-tree, "
+                                     "reversibility); exit 0 only when all pass")
+    c.add_argument("scripts", nargs="+")
+    c.add_argument("--frames", type=int)
+    c.add_argument("--size", type=int)
+    c.set_defaults(func=_cmd_check)
+    args = parser.parse_args(argv)
+    from .surfaces import InputError
+
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
