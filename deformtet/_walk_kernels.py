@@ -34,26 +34,23 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 from numba import prange
+from numba.core import types
+from numba.extending import overload
 
 from .predicates import _orient_filter_one
 
 #: Static filter bound for the sign of ``fl(a*b - c*d)``: the true value lies within
-#: ``ERR_SIDE * (|fl(a*b)| + |fl(c*d)|)`` of the computed one (two product roundings, each at
-#: most 2^-53 relative; the factor 3 leaves room for the rounding of the bound itself).
+#: ``ERR_SIDE * (|fl(a*b)| + |fl(c*d)|)`` of the computed one (two product roundings of at most
+#: 2^-53 relative each; the factor 3 leaves room for the rounding of the bound itself).
 ERR_SIDE = 3.0 * 2.0**-53
-_SPLITTER = 134217729.0  # 2^27 + 1, Veltkamp splitting for error-free products
+_SPLITTER = 134217729.0  # 2^27 + 1: Veltkamp splitting for error-free products
 
 # local vertices of the face opposite each local vertex, outward order (TetMesh.FACE_VERTS)
-_FV = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))
-_FVA = np.array(_FV, dtype=np.int64)
-# exit role (0 = x, 1 = y, 2 = z) from the bits (sigma(apex, x) < 0) | (sigma(apex, y) < 0) << 1
-# | (sigma(apex, z) < 0) << 2; patterns 0 and 7 cannot occur with consistent signs
-_EXIT_ROLE = np.array([0, 2, 0, 0, 1, 2, 1, 0], dtype=np.int64)
-# _ROLE_SLOT[s, j]: carried slot holding role j of the entry face when slot s holds role x
-_ROLE_SLOT = np.array([[(s - j) % 3 for j in range(3)] for s in range(3)], dtype=np.int64)
-# _NEXT_SLOTS[s, r]: carried slots of the first two vertices (v, u) of the exit face (v, u, apex)
-_NEXT_SLOTS = np.array([[[(s - (r + 2) % 3) % 3, (s - (r + 1) % 3) % 3] for r in range(3)]
-                        for s in range(3)], dtype=np.int64)
+_FVA = np.array(((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)), dtype=np.int64)
+# the same table as 2-bit fields, so the walk reads it without a memory access:
+# FV[k][1] = (_FV1 >> 2k) & 3 and FV[k][2] = (_FV2 >> 2k) & 3 (FV[k][0] = (k == 0))
+_FV1 = 2 | 3 << 2 | 1 << 4 | 2 << 6
+_FV2 = 3 | 2 << 2 | 3 << 4 | 1 << 6
 
 ST_HIT = 0
 ST_MISS = 1
@@ -61,11 +58,26 @@ ST_CAP = 2
 ST_LOST = 3
 
 _STAR_MAX = 1024  # scratch size of the start search (tets in the stars of four vertices)
+_CHUNK = 64  # rays per parallel task: neighbouring pixels walk the same tets (cache reuse)
+
+_JIT = dict(cache=True, error_model="numpy", nogil=True)
+
+
+def _is_f32(a):
+    """True for a float32 array; inside jitted code a compile-time constant (see overload)."""
+    return a.dtype == np.float32
+
+
+@overload(_is_f32)
+def _is_f32_jit(a):
+    is32 = isinstance(a, types.Array) and a.dtype == types.float32
+    return lambda a: is32
 
 
 # ----------------------------------------------------------------------------- exact 2D sign
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(**_JIT)
 def _two_prod(a, b):
+    """x + y = a * b exactly (Dekker; Shewchuk's Two_Product)."""
     x = a * b
     c = _SPLITTER * a
     abig = c - a
@@ -81,7 +93,7 @@ def _two_prod(a, b):
     return x, alo * blo - err3
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(**_JIT)
 def _two_sum(a, b):
     x = a + b
     bv = x - a
@@ -89,7 +101,7 @@ def _two_sum(a, b):
     return x, (a - av) + (b - bv)
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(**_JIT)
 def _two_diff(a, b):
     x = a - b
     bv = a - x
@@ -97,15 +109,14 @@ def _two_diff(a, b):
     return x, (a - av) + (bv - b)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**_JIT)
 def _exact_sign2(ax, ay, bx, by):
-    """Exact sign of ax*by - ay*bx (float64 inputs) from a four-term expansion."""
+    """Exact sign of ax*by - ay*bx for float64 inputs, from a four-term expansion."""
     p1, e1 = _two_prod(ax, by)
     p2, e2 = _two_prod(ay, bx)
     # Shewchuk's Two_Two_Diff: (p1 + e1) - (p2 + e2) = x3 + x2 + x1 + x0, nonoverlapping
     i, x0 = _two_diff(e1, e2)
     j, z0 = _two_sum(p1, i)
-    # second Two_One_Diff against p2
     i, x1 = _two_diff(z0, p2)
     x3, x2 = _two_sum(j, i)
     for v in (x3, x2, x1, x0):
@@ -116,52 +127,33 @@ def _exact_sign2(ax, ay, bx, by):
     return 0
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _perturbed(ax, ay, bx, by):
-    """Sign of E(a, b) for the ray moved to (eps, eps^2) when E(a, b) is exactly zero."""
-    if ay != by:
-        return 1 if ay > by else -1
-    if bx != ax:
-        return 1 if bx > ax else -1
-    return 1
+@nb.njit(**_JIT)
+def _slow_sign(ux, uy, vx, vy, exact32):
+    """Sign of E(u, v) when the filter is undecided: exact, then the symbolic perturbation.
 
-
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _orient_sign(ax, ay, bx, by, exact32):
-    """Never-zero sign of E(a, b) = ax*by - ay*bx for a in canonical (lower-id) position."""
-    p1 = ax * by
-    p2 = ay * bx
-    e = p1 - p2
-    if exact32:
-        # float32 coordinates: both products are exact in float64 and a single subtraction
-        # keeps the exact sign
-        if e > 0.0:
-            return 1
-        if e < 0.0:
-            return -1
-        return _perturbed(ax, ay, bx, by)
-    bound = ERR_SIDE * (abs(p1) + abs(p2))
-    if e > bound:
-        return 1
-    if e < -bound:
-        return -1
-    s = _exact_sign2(ax, ay, bx, by)
+    The ray is moved to (eps, eps^2) in the projection plane:
+    E_eps(u, v) = E(u, v) + eps (u_y - v_y) - eps^2 (u_x - v_x).
+    """
+    s = 0
+    if not exact32:
+        s = _exact_sign2(ux, uy, vx, vy)
     if s != 0:
         return s
-    return _perturbed(ax, ay, bx, by)
+    if uy != vy:
+        return 1 if uy > vy else -1
+    if vx != ux:
+        return 1 if vx > ux else -1
+    return 1  # the edge projects to one point: no face containing it can be pierced
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(**_JIT)
 def _side(ia, ax, ay, ib, bx, by, exact32):
-    """sigma(a, b): consistent, antisymmetric, never-zero sign of the ray against edge a->b."""
-    if ia < ib:
-        return _orient_sign(ax, ay, bx, by, exact32)
-    return -_orient_sign(bx, by, ax, ay, exact32)
+    """sigma(a, b): exact, never-zero sign of the ray against the edge a -> b.
 
-
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _side_bl(ia, ax, ay, ib, bx, by, exact32):
-    """_side with the canonical swap as selects and one rarely taken branch."""
+    Evaluated with the lower global vertex id first and the sign flipped otherwise, so every
+    tet around the edge gets the same answer; antisymmetric by construction.  The canonical swap
+    is written as selects (the order of two vertex ids is not predictable by a branch predictor).
+    """
     sw = ia > ib
     ux = bx if sw else ax
     uy = by if sw else ay
@@ -170,14 +162,19 @@ def _side_bl(ia, ax, ay, ib, bx, by, exact32):
     p1 = ux * vy
     p2 = uy * vx
     e = p1 - p2
-    bound = 0.0 if exact32 else ERR_SIDE * (abs(p1) + abs(p2))
+    if exact32:
+        # float32 coordinates: the float64 products are exact and one subtraction keeps the sign
+        bound = 0.0
+    else:
+        bound = ERR_SIDE * (abs(p1) + abs(p2))
+    # the sign as arithmetic (set-on-compare), not as two unpredictable branches
     s = np.int64(e > bound) - np.int64(e < -bound)
     if s == 0:
-        s = _orient_sign(ux, uy, vx, vy, exact32)
+        s = _slow_sign(ux, uy, vx, vy, exact32)
     return -s if sw else s
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
+@nb.njit(**_JIT)
 def _edge_value(ia, ax, ay, ib, bx, by):
     """E(a, b) evaluated in canonical order (the value the hit distance is built from)."""
     if ia < ib:
@@ -186,9 +183,9 @@ def _edge_value(ia, ax, ay, ib, bx, by):
 
 
 # ----------------------------------------------------------------------------- ray frame
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _ray_frame(ox, oy, oz, dx, dy, dz):
-    """(kx, ky, kz, sx, sy, sz): Woop et al.'s permutation and shear for direction d."""
+@nb.njit(**_JIT)
+def _ray_frame(dx, dy, dz):
+    """(kx, ky, kz, sx, sy, sz): Woop et al.'s axis permutation and shear for direction d."""
     ax = abs(dx)
     ay = abs(dy)
     az = abs(dz)
@@ -212,57 +209,42 @@ def _ray_frame(ox, oy, oz, dx, dy, dz):
     return kx, ky, kz, dkx / dkz, dky / dkz, 1.0 / dkz
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _xf(pts, v, okx, oky, okz, kx, ky, kz, sx, sy, exact32):
-    """Projected 2D position (X, Y) of vertex v in the frame of the ray."""
-    az = np.float64(pts[v, kz]) - okz
-    X = (np.float64(pts[v, kx]) - okx) - sx * az
-    Y = (np.float64(pts[v, ky]) - oky) - sy * az
+@nb.njit(**_JIT)
+def _pick(k, x, y, z):
+    return x if k == 0 else (y if k == 1 else z)
+
+
+@nb.njit(**_JIT)
+def _proj(ax, ay, az, sx, sy, exact32):
+    """Projected 2D position of a vertex already translated to the origin (a = v - o, permuted)."""
+    X = ax - sx * az
+    Y = ay - sy * az
     if exact32:
         X = np.float64(np.float32(X))
         Y = np.float64(np.float32(Y))
     return X, Y
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _zf(pts, v, okz, kz, sz):
-    return sz * (np.float64(pts[v, kz]) - okz)
-
-
-# ----------------------------------------------------------------------------- hit distance
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _face_hit(pts, okz, kz, sz, ip, Xp, Yp, iq, Xq, Yq, ir, Xr, Yr):
-    """Distance and barycentrics (of p, q, r) of the ray on a pierced face, from edge values."""
+@nb.njit(**_JIT)
+def _hit(ip, Xp, Yp, zp, iq, Xq, Yq, zq, ir, Xr, Yr, zr):
+    """Distance and barycentrics (of p, q, r) on a pierced face, from its three edge values."""
     U = _edge_value(iq, Xq, Yq, ir, Xr, Yr)
     V = _edge_value(ir, Xr, Yr, ip, Xp, Yp)
     W = _edge_value(ip, Xp, Yp, iq, Xq, Yq)
     det = U + V + W
-    zp = _zf(pts, ip, okz, kz, sz)
-    zq = _zf(pts, iq, okz, kz, sz)
-    zr = _zf(pts, ir, okz, kz, sz)
     if det == 0.0:  # a face of (numerically) zero projected area: any vertex depth will do
         return (zp + zq + zr) / 3.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0
     inv = 1.0 / det
-    t = (U * zp + V * zq + W * zr) * inv
-    return t, U * inv, V * inv, W * inv
+    return (U * zp + V * zq + W * zr) * inv, U * inv, V * inv, W * inv
 
 
-# ----------------------------------------------------------------------------- start of a ray
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _tet_faces(R, pts, t, okx, oky, okz, kx, ky, kz, sx, sy, exact32):
-    """Pierced faces of tet t: (exit local face or -1, entry local face or -1, ids, X, Y).
+@nb.njit(**_JIT)
+def _pierced(i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, i3, X3, Y3, exact32):
+    """(exit local face or -1, entry local face or -1) of a tet for the ray.
 
-    Six edge signs; a face is pierced when its three edges (outward order) agree: +1 is an
-    exit face (its outward normal points along the ray), -1 an entry face.
+    Six edge signs; a face is pierced when its three edges (outward order) agree: +1 is an exit
+    face (its outward normal points along the ray), -1 an entry face.
     """
-    i0 = np.int64(R[t, 0])
-    i1 = np.int64(R[t, 1])
-    i2 = np.int64(R[t, 2])
-    i3 = np.int64(R[t, 3])
-    X0, Y0 = _xf(pts, i0, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-    X1, Y1 = _xf(pts, i1, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-    X2, Y2 = _xf(pts, i2, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-    X3, Y3 = _xf(pts, i3, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
     s01 = _side(i0, X0, Y0, i1, X1, Y1, exact32)
     s02 = _side(i0, X0, Y0, i2, X2, Y2, exact32)
     s03 = _side(i0, X0, Y0, i3, X3, Y3, exact32)
@@ -292,31 +274,60 @@ def _tet_faces(R, pts, t, okx, oky, okz, kx, ky, kz, sx, sy, exact32):
             ex = 3
         else:
             en = 3
-    return ex, en, (i0, i1, i2, i3), (X0, X1, X2, X3), (Y0, Y1, Y2, Y3)
+    return ex, en
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _face_t(pts, ids, X, Y, f, okz, kz, sz):
-    a, b, c = _FV[f]
-    t, _, _, _ = _face_hit(pts, okz, kz, sz, ids[a], X[a], Y[a], ids[b], X[b], Y[b],
-                           ids[c], X[c], Y[c])
-    return t
+@nb.njit(**_JIT)
+def _tet_pierced(R, pts, t, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32):
+    """Pierced faces of tet t and the distances to them: (exit, entry, t_exit, t_entry)."""
+    i0 = np.int64(R[t, 0])
+    i1 = np.int64(R[t, 1])
+    i2 = np.int64(R[t, 2])
+    i3 = np.int64(R[t, 3])
+    X0, Y0 = _proj(pts[i0, kx] - okx, pts[i0, ky] - oky, pts[i0, kz] - okz, sx, sy, exact32)
+    X1, Y1 = _proj(pts[i1, kx] - okx, pts[i1, ky] - oky, pts[i1, kz] - okz, sx, sy, exact32)
+    X2, Y2 = _proj(pts[i2, kx] - okx, pts[i2, ky] - oky, pts[i2, kz] - okz, sx, sy, exact32)
+    X3, Y3 = _proj(pts[i3, kx] - okx, pts[i3, ky] - oky, pts[i3, kz] - okz, sx, sy, exact32)
+    ex, en = _pierced(i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, i3, X3, Y3, exact32)
+    ts = np.empty(2)
+    for q in range(2):
+        f = ex if q == 0 else en
+        if f < 0:
+            ts[q] = np.nan
+            continue
+        a = _FVA[f, 0]
+        b = _FVA[f, 1]
+        c = _FVA[f, 2]
+        ia = np.int64(R[t, a])
+        ib = np.int64(R[t, b])
+        ic = np.int64(R[t, c])
+        Xa = _pick(a, X0, X1, _pick(a - 2, X2, X3, X3))
+        Ya = _pick(a, Y0, Y1, _pick(a - 2, Y2, Y3, Y3))
+        Xb = _pick(b, X0, X1, _pick(b - 2, X2, X3, X3))
+        Yb = _pick(b, Y0, Y1, _pick(b - 2, Y2, Y3, Y3))
+        Xc = _pick(c, X0, X1, _pick(c - 2, X2, X3, X3))
+        Yc = _pick(c, Y0, Y1, _pick(c - 2, Y2, Y3, Y3))
+        th, _, _, _ = _hit(ia, Xa, Ya, sz * (pts[ia, kz] - okz), ib, Xb, Yb,
+                           sz * (pts[ib, kz] - okz), ic, Xc, Yc, sz * (pts[ic, kz] - okz))
+        ts[q] = th
+    return ex, en, ts[0], ts[1]
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**_JIT)
 def _start_search(R, NB, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32):
     """A tet pierced by the ray whose [t_entry, t_exit] contains 0 (or comes closest).
 
-    Searches the stars of the four vertices of t0 (every tet that shares a vertex with it).
-    Returns (tet, exit local face) or (-1, -1).
+    Used when the origin lies on the boundary of its located tet (within rounding) and the
+    perturbed ray misses that tet.  Searches the stars of the four vertices of t0 (every tet
+    sharing a vertex with it).  Returns (tet, exit local face) or (-1, -1).
     """
     cand = np.empty(_STAR_MAX, np.int64)
     nc = 0
     vis = np.empty(_STAR_MAX, np.int64)
     for j in range(4):
         v = R[t0, j]
-        # depth-first over the tets containing v, across faces containing v; vis[:nv] is both
-        # the visited set and the stack (entries past ``top`` are still to be expanded)
+        # breadth-first over the tets containing v, across faces containing v; vis[:nv] is the
+        # visited set and the queue (entries from ``top`` on are still to be expanded)
         vis[0] = t0
         nv = 1
         top = 0
@@ -355,11 +366,10 @@ def _start_search(R, NB, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32
     best_score = np.inf
     for q in range(nc):
         t = cand[q]
-        ex, en, ids, X, Y = _tet_faces(R, pts, t, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
+        ex, en, t_out, t_in = _tet_pierced(R, pts, t, okx, oky, okz, kx, ky, kz, sx, sy, sz,
+                                           exact32)
         if ex < 0 or en < 0:
             continue
-        t_out = _face_t(pts, ids, X, Y, ex, okz, kz, sz)
-        t_in = _face_t(pts, ids, X, Y, en, okz, kz, sz)
         score = max(t_in, 0.0) + max(-t_out, 0.0)
         if score < best_score:
             best_score = score
@@ -371,156 +381,192 @@ def _start_search(R, NB, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32
 
 
 # ----------------------------------------------------------------------------- the walk
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _walk(R, NB, pts, exact32, okx, oky, okz, kx, ky, kz, sx, sy, sz,
-          t, f, steps, step_cap, ignore_tri, cid, cX, cY):
-    """Walk from tet t, leaving through its local face f (already known to be the exit).
+_U0 = np.uint64(0)
+_U1 = np.uint64(1)
+_U2 = np.uint64(2)
+_U3 = np.uint64(3)
+_U4 = np.uint64(4)
+_U8 = np.uint64(8)
+_UFV1 = np.uint64(_FV1)
+_UFV2 = np.uint64(_FV2)
 
-    cid, cX, cY : (3,) scratch for the carried face.
-    Returns (status, tri, tet, local face, t_hit, bary p, q, r, ids p, q, r, steps) where the
-    hit face is (p, q, r) in the outward order of ``tet``.
+
+@nb.njit(**_JIT)
+def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, step_cap):
+    """Walk from tet ut, leaving it through its local face uf (known to be pierced, exit sign).
+
+    R and P are the flat record and point arrays.  Returns (status, tri, tet, local face,
+    steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the
+    outward order of ``tet`` with its projected coordinates.
     """
-    for j in range(3):
-        v = np.int64(R[t, _FVA[f, j]])
-        cid[j] = v
-        cX[j], cY[j] = _xf(pts, v, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-    code = np.int64(R[t, 4 + f])
+    exact32 = _is_f32(P)  # compile-time constant
+    # carried face (i0, i1, i2): the exit face of tet ut in its outward order
+    rb = ut * _U8
+    i0 = np.uint64(R[rb + np.uint64(_FVA[uf, 0])])
+    i1 = np.uint64(R[rb + np.uint64(_FVA[uf, 1])])
+    i2 = np.uint64(R[rb + np.uint64(_FVA[uf, 2])])
+    b = i0 * _U3
+    X0, Y0 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+    b = i1 * _U3
+    X1, Y1 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+    b = i2 * _U3
+    X2, Y2 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+    code = np.int64(R[rb + _U4 + uf])
+    steps = 1
+    status = ST_MISS
+    tri = -1
     while True:
-        # carried (cid[0], cid[1], cid[2]) is the exit face of tet t in t's outward order
-        if code < 0:
-            tri = -2 - code
-            if code == -1:
-                return (ST_MISS, -1, t, f, np.inf, 0.0, 0.0, 0.0, cid[0], cid[1], cid[2],
-                        steps)
-            if tri != ignore_tri:
-                th, bp, bq, br = _face_hit(pts, okz, kz, sz, cid[0], cX[0], cY[0], cid[1],
-                                           cX[1], cY[1], cid[2], cX[2], cY[2])
-                return ST_HIT, tri, t, f, th, bp, bq, br, cid[0], cid[1], cid[2], steps
-            # pass through the ignored face: find the tet behind it and our face index there
-            u = np.int64(NB[t, f])
-            if u < 0:
-                return (ST_MISS, -1, t, f, np.inf, 0.0, 0.0, 0.0, cid[0], cid[1], cid[2],
-                        steps)
-            k = 0
-            for q in range(4):
-                if NB[u, q] == t:
-                    k = q
-            t = u
-        else:
-            t = code >> 2
-            k = code & 3
-        if steps >= step_cap:
-            return ST_CAP, -1, t, k, np.inf, 0.0, 0.0, 0.0, cid[0], cid[1], cid[2], steps
-        steps += 1
-        # entry face of t: local face k, outward order (x, y, z) = a rotation of the reversed
-        # carried face; slot s holds x
-        g0 = R[t, _FVA[k, 0]]
-        s = np.int64(g0 == cid[1]) + 2 * np.int64(g0 == cid[2])
-        px = _ROLE_SLOT[s, 0]
-        py = _ROLE_SLOT[s, 1]
-        pz = _ROLE_SLOT[s, 2]
-        ai = np.int64(R[t, k])
-        aX, aY = _xf(pts, ai, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-        # the entry face is pierced with sign -1 in t's outward order; the exit face is
-        # (v, u, apex) for the entry edge (u, v) with sigma(apex, u) = -1, sigma(apex, v) = +1
-        bx = _side_bl(ai, aX, aY, cid[px], cX[px], cY[px], exact32) < 0
-        by = _side_bl(ai, aX, aY, cid[py], cX[py], cY[py], exact32) < 0
-        bz = _side_bl(ai, aX, aY, cid[pz], cX[pz], cY[pz], exact32) < 0
-        r = _EXIT_ROLE[np.int64(bx) + 2 * np.int64(by) + 4 * np.int64(bz)]
-        f = _FVA[k, r]
-        p0 = _NEXT_SLOTS[s, r, 0]
-        p1 = _NEXT_SLOTS[s, r, 1]
-        i0 = cid[p0]
-        X0 = cX[p0]
-        Y0 = cY[p0]
-        i1 = cid[p1]
-        X1 = cX[p1]
-        Y1 = cY[p1]
-        cid[0] = i0
-        cX[0] = X0
-        cY[0] = Y0
-        cid[1] = i1
-        cX[1] = X1
-        cY[1] = Y1
-        cid[2] = ai
-        cX[2] = aX
-        cY[2] = aY
-        code = np.int64(R[t, 4 + f])
+        while code >= 0 and steps < step_cap:
+            uc = np.uint64(code)
+            ut = uc >> _U2
+            k = uc & _U3
+            steps += 1
+            # entry face of ut = local face k; its outward order (x, y, z) is a rotation of the
+            # reversed carried face (i0, i2, i1)
+            l0 = np.uint64(k == _U0)
+            l1 = (_UFV1 >> (k + k)) & _U3
+            l2 = (_UFV2 >> (k + k)) & _U3
+            rb = ut * _U8
+            g0 = np.uint64(R[rb + l0])
+            if g0 == i0:
+                xi, xX, xY, yi, yX, yY, zi, zX, zY = i0, X0, Y0, i2, X2, Y2, i1, X1, Y1
+            elif g0 == i2:
+                xi, xX, xY, yi, yX, yY, zi, zX, zY = i2, X2, Y2, i1, X1, Y1, i0, X0, Y0
+            else:
+                xi, xX, xY, yi, yX, yY, zi, zX, zY = i1, X1, Y1, i0, X0, Y0, i2, X2, Y2
+            ai = np.uint64(R[rb + k])
+            b = ai * _U3
+            aX, aY = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy,
+                           exact32)
+            # the entry face is pierced with sign -1 in ut's outward order, so the exit face is
+            # (v, u, apex) for the entry edge (u, v) with sigma(apex, u) = -1 and
+            # sigma(apex, v) = +1: at most two signs decide it
+            if _side(ai, aX, aY, xi, xX, xY, exact32) < 0:
+                if _side(ai, aX, aY, yi, yX, yY, exact32) > 0:
+                    uf = l2  # opposite z: (y, x, apex)
+                    i0, X0, Y0, i1, X1, Y1 = yi, yX, yY, xi, xX, xY
+                else:
+                    uf = l0  # opposite x: (z, y, apex)
+                    i0, X0, Y0, i1, X1, Y1 = zi, zX, zY, yi, yX, yY
+            else:
+                if _side(ai, aX, aY, zi, zX, zY, exact32) < 0:
+                    uf = l1  # opposite y: (x, z, apex)
+                    i0, X0, Y0, i1, X1, Y1 = xi, xX, xY, zi, zX, zY
+                else:
+                    uf = l0
+                    i0, X0, Y0, i1, X1, Y1 = zi, zX, zY, yi, yX, yY
+            i2, X2, Y2 = ai, aX, aY
+            code = np.int64(R[rb + _U4 + uf])
+        if code >= 0:
+            status = ST_CAP
+            break
+        if code == -1:
+            break  # domain boundary: a miss
+        tri = -2 - code
+        if tri != ign:
+            status = ST_HIT
+            break
+        tri = -1
+        # pass through the ignored face: the tet behind it and our face index there
+        u = np.int64(NB[np.int64(ut), np.int64(uf)])
+        if u < 0:
+            break
+        kk = 0
+        for q in range(4):
+            if NB[u, q] == np.int64(ut):
+                kk = q
+        code = 4 * u + kk
+    return status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2
 
 
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def _trace_one(R, NB, pts, exact32, ox, oy, oz, dx, dy, dz, t0, step_cap, ignore_tri,
-               entry_face, cid, cX, cY):
-    """Trace one ray starting in tet t0.
-
-    ``entry_face >= 0``: the ray starts on that local face of t0 and enters t0 through it (shadow
-    rays); otherwise the origin is inside (or on the boundary of) t0.
-    Returns the tuple of ``_walk`` plus the number of start searches (0/1).
-    """
-    kx, ky, kz, sx, sy, sz = _ray_frame(ox, oy, oz, dx, dy, dz)
-    o = (ox, oy, oz)
-    okx = o[kx]
-    oky = o[ky]
-    okz = o[kz]
-    searched = 0
-    f = -1
-    t = t0
-    if entry_face >= 0:
-        ex, en, ids, X, Y = _tet_faces(R, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-        if en == entry_face and ex >= 0:
-            f = ex
-    else:
-        ex, en, ids, X, Y = _tet_faces(R, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, exact32)
-        if ex >= 0 and en >= 0:
-            f = ex
-    if f < 0:
-        searched = 1
-        t, f = _start_search(R, NB, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32)
-        if t < 0:
-            return (ST_LOST, -1, t0, -1, np.inf, 0.0, 0.0, 0.0, np.int64(-1), np.int64(-1),
-                    np.int64(-1), np.int64(1)), searched
-    res = _walk(R, NB, pts, exact32, okx, oky, okz, kx, ky, kz, sx, sy, sz, t, f,
-                np.int64(1), step_cap, ignore_tri, cid, cX, cY)
-    return res, searched
-
-
-_CHUNK = 64  # rays per task: neighbouring pixels walk the same tets (cache reuse)
-
-
-@nb.njit(cache=True, error_model="numpy")
-def _trace_chunk(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
+@nb.njit(**_JIT)
+def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
                  step_cap, lo, hi, out_t, out_face, out_steps, out_status, out_tet, out_lface,
                  out_bary, out_vid):
-    """Rays lo..hi-1 (a plain loop: no array crosses a call inside it, so no refcounting)."""
-    cid = np.empty(3, np.int64)
-    cX = np.empty(3, np.float64)
-    cY = np.empty(3, np.float64)
+    """Rays lo..hi-1, one after another (see ``_trace_rays``).
+
+    Flat views with unsigned indices in the hot loop: no negative-index wraparound, shifts
+    instead of stride multiplies.
+    """
+    R = R2.ravel()
+    P = pts2.ravel()
+    exact32 = _is_f32(pts2)  # compile-time: float32 points take the filter-free exact path
     searched = 0
     for i in range(lo, hi):
-        res, s = _trace_one(R, NB, pts, exact32, origins[i, 0], origins[i, 1], origins[i, 2],
-                            dirs[i, 0], dirs[i, 1], dirs[i, 2], np.int64(start[i]), step_cap,
-                            np.int64(ignore_tri[i]), np.int64(start_face[i]), cid, cX, cY)
-        searched += s
-        st, tri, t, f, th, bp, bq, br, ip, iq, ir, steps = res
-        if st == ST_HIT:
+        ox = origins[i, 0]
+        oy = origins[i, 1]
+        oz = origins[i, 2]
+        kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+        okx = _pick(kx, ox, oy, oz)
+        oky = _pick(ky, ox, oy, oz)
+        okz = _pick(kz, ox, oy, oz)
+        ukx = np.uint64(kx)
+        uky = np.uint64(ky)
+        ukz = np.uint64(kz)
+        t0 = np.int64(start[i])
+        ef = np.int64(start_face[i])
+
+        # ---- start: the exit face of the origin's tet (or of the face the ray starts on)
+        rb = np.uint64(t0) * _U8
+        j0 = np.uint64(R[rb])
+        j1 = np.uint64(R[rb + _U1])
+        j2 = np.uint64(R[rb + _U2])
+        j3 = np.uint64(R[rb + _U3])
+        b = j0 * _U3
+        X0, Y0 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        b = j1 * _U3
+        X1, Y1 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        b = j2 * _U3
+        X2, Y2 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        b = j3 * _U3
+        X3, Y3 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
+        f = -1
+        t = t0
+        if ef >= 0:
+            if en == ef and ex >= 0:
+                f = ex
+        elif ex >= 0 and en >= 0:
+            f = ex
+        if f < 0:
+            searched += 1
+            t, f = _start_search(R2, NB, pts2, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz,
+                                 exact32)
+            if t < 0:
+                out_t[i] = np.inf
+                out_face[i] = -1
+                out_steps[i] = 1
+                out_status[i] = ST_LOST
+                out_tet[i] = t0
+                out_lface[i] = -1
+                continue
+        (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+         Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, np.uint64(t),
+                     np.uint64(f), np.int64(ignore_tri[i]), step_cap)
+        th = np.inf
+        bp = bq = br = 0.0
+        if status == ST_HIT:
+            th, bp, bq, br = _hit(i0, X0, Y0, sz * (P[i0 * _U3 + ukz] - okz),
+                                  i1, X1, Y1, sz * (P[i1 * _U3 + ukz] - okz),
+                                  i2, X2, Y2, sz * (P[i2 * _U3 + ukz] - okz))
             if th < 0.0:
                 th = 0.0  # the origin lies on the surface (within rounding)
             if th > t_max[i]:
-                st = ST_MISS
+                status = ST_MISS
                 tri = -1
                 th = np.inf
         out_t[i] = th
         out_face[i] = tri
         out_steps[i] = steps
-        out_status[i] = st
-        out_tet[i] = t
-        out_lface[i] = f
+        out_status[i] = status
+        out_tet[i] = np.int64(ut)
+        out_lface[i] = np.int64(uf)
         out_bary[i, 0] = bp
         out_bary[i, 1] = bq
         out_bary[i, 2] = br
-        out_vid[i, 0] = ip
-        out_vid[i, 1] = iq
-        out_vid[i, 2] = ir
+        out_vid[i, 0] = np.int64(i0)
+        out_vid[i, 1] = np.int64(i1)
+        out_vid[i, 2] = np.int64(i2)
     return searched
 
 
@@ -532,10 +578,10 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
 
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
-    passes through (its own face for shadow rays), or -1.  t_max (n,): farther hits become
-    misses.  out_tet / out_lface: tet (layout index) and local face of the last exit (the hit
-    face); out_bary / out_vid: barycentrics and vertex ids of the hit face in that tet's outward
-    order.  Returns the number of start searches.
+    passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
+    misses.  out_tet / out_lface: tet and local face of the last exit (the hit face);
+    out_bary / out_vid: barycentrics and vertex ids of the hit face in that tet's outward order.
+    Returns the number of start searches.
     """
     n = dirs.shape[0]
     nchunk = (n + _CHUNK - 1) // _CHUNK
@@ -550,19 +596,18 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
 
 
 # ----------------------------------------------------------------------------- point location
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**_JIT)
 def _outside_face(pts, R, t, f, qx, qy, qz):
     """True when q is certainly on the outer side of local face f of tet t."""
-    a, b, c = _FV[f]
-    ia = R[t, a]
-    ib = R[t, b]
-    ic = R[t, c]
+    ia = R[t, _FVA[f, 0]]
+    ib = R[t, _FVA[f, 1]]
+    ic = R[t, _FVA[f, 2]]
     _, s = _orient_filter_one(pts[ia, 0], pts[ia, 1], pts[ia, 2], pts[ib, 0], pts[ib, 1],
                               pts[ib, 2], pts[ic, 0], pts[ic, 1], pts[ic, 2], qx, qy, qz)
     return s == 1
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**_JIT)
 def _locate_one(R, NB, pts, qx, qy, qz, t, max_steps, seed):
     """Stochastic visibility walk (Devillers, Pion and Teillaud, "Walking in a triangulation",
     2002).  Returns (tet, status): 0 found, 1 outside the domain, 2 step cap."""
@@ -589,7 +634,7 @@ def _locate_one(R, NB, pts, qx, qy, qz, t, max_steps, seed):
     return t, 2
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(**_JIT)
 def _locate_points(R, NB, pts, q, start, max_steps, out_tet, out_status):
     """Locate points one after another, each walk starting where the previous one ended."""
     t = start

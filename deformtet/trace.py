@@ -39,8 +39,33 @@ def _check_precision(precision) -> str:
     return p
 
 
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between the low 21 bits of v (for 3D Morton codes)."""
+    v = v.astype(np.uint64) & np.uint64(0x1FFFFF)
+    v = (v | v << np.uint64(32)) & np.uint64(0x1F00000000FFFF)
+    v = (v | v << np.uint64(16)) & np.uint64(0x1F0000FF0000FF)
+    v = (v | v << np.uint64(8)) & np.uint64(0x100F00F00F00F00F)
+    v = (v | v << np.uint64(4)) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | v << np.uint64(2)) & np.uint64(0x1249249249249249)
+    return v
+
+
+def _morton_order(p: np.ndarray) -> np.ndarray:
+    """Permutation sorting points along a Morton (Z-order) curve of their bounding box."""
+    lo = p.min(axis=0)
+    span = np.maximum(p.max(axis=0) - lo, 1e-300)
+    q = np.clip(((p - lo) / span * (2**21 - 1)).astype(np.int64), 0, 2**21 - 1)
+    key = _spread_bits(q[:, 0]) | _spread_bits(q[:, 1]) << np.uint64(1) | \
+        _spread_bits(q[:, 2]) << np.uint64(2)
+    return np.argsort(key, kind="stable")
+
+
 class _Topology:
     """Flat walk layout of a TetMesh topology (shared by every frame of a deforming mesh).
+
+    Tets and vertices are renumbered along a Morton curve of the positions at layout time, so
+    that tets a ray visits one after another tend to share cache lines; the renumbering is
+    private (results are mapped back to mesh indices).
 
     rec : (m, 8) int32
         Per tet: 4 vertex ids, then per local face a code: ``4 * neighbour + face index in the
@@ -48,27 +73,50 @@ class _Topology:
         constrained face (``tri`` indexes ``mesh.surface_faces``).
     nbr : (m, 4) int32
         Plain neighbours (-1 on the boundary), for point location and start searches.
+    tet_old2new, tet_new2old, vert_old2new, vert_new2old : int64 permutations
     """
 
-    def __init__(self, mesh):
+    def __init__(self, mesh, reorder: bool = True):
         tets = np.asarray(mesh.tets, dtype=np.int64)
         nbr = np.asarray(mesh.neighbors, dtype=np.int64)
         m = len(tets)
+        n = len(mesh.points)
         if m >= 2**29:
             raise ValueError(f"{m} tets is more than the walk layout holds (2**29); split the scene")
+        pts = np.asarray(mesh.points, dtype=np.float64)
+        if reorder:
+            v_n2o = _morton_order(pts)
+            t_n2o = _morton_order(pts[tets].mean(axis=1))
+        else:
+            v_n2o = np.arange(n)
+            t_n2o = np.arange(m)
+        v_o2n = np.empty(n, np.int64)
+        v_o2n[v_n2o] = np.arange(n)
+        t_o2n = np.empty(m, np.int64)
+        t_o2n[t_n2o] = np.arange(m)
+        tets_n = v_o2n[tets[t_n2o]]
+        nb_old = nbr[t_n2o]
+        nb_n = np.where(nb_old >= 0, t_o2n[np.maximum(nb_old, 0)], -1)
         i = np.repeat(np.arange(m), 4)
-        j = nbr.reshape(-1)
+        j = nb_n.reshape(-1)
         valid = j >= 0
-        back = np.argmax(nbr[j[valid]] == i[valid, None], axis=1)
+        back = np.argmax(nb_n[j[valid]] == i[valid, None], axis=1)
         code = np.full(m * 4, -1, dtype=np.int64)
         code[valid] = 4 * j[valid] + back
-        con = np.asarray(mesh.constrained).reshape(-1)
-        tri = np.asarray(mesh.tri_of_face, dtype=np.int64).reshape(-1)
+        con = np.asarray(mesh.constrained)[t_n2o].reshape(-1)
+        tri = np.asarray(mesh.tri_of_face, dtype=np.int64)[t_n2o].reshape(-1)
         code[con] = -2 - tri[con]
-        self.rec = np.ascontiguousarray(np.hstack([tets, code.reshape(m, 4)]), dtype=np.int32)
-        self.nbr = np.ascontiguousarray(nbr, dtype=np.int32)
+        self.rec = np.ascontiguousarray(np.hstack([tets_n, code.reshape(m, 4)]), dtype=np.int32)
+        self.nbr = np.ascontiguousarray(nb_n, dtype=np.int32)
+        self.tet_old2new, self.tet_new2old = t_o2n, t_n2o
+        self.vert_old2new, self.vert_new2old = v_o2n, v_n2o
         self.n_tets = m
-        self.n_points = len(mesh.points)
+        self.n_points = n
+
+    def points(self, mesh, precision: str) -> np.ndarray:
+        """(n, 3) current points in layout order, float64 or float32."""
+        dt = np.float32 if precision == "float32" else np.float64
+        return np.ascontiguousarray(np.asarray(mesh.points)[self.vert_new2old], dtype=dt)
 
 
 def _topology(mesh) -> _Topology:
@@ -80,12 +128,6 @@ def _topology(mesh) -> _Topology:
     k = id(key)
     _TOPOLOGY_CACHE[k] = (weakref.ref(key, lambda _r, k=k: _TOPOLOGY_CACHE.pop(k, None)), topo)
     return topo
-
-
-def _points(mesh, precision: str) -> np.ndarray:
-    if precision == "float32":
-        return np.ascontiguousarray(mesh.points, dtype=np.float32)
-    return np.ascontiguousarray(mesh.points, dtype=np.float64)
 
 
 def _as_points(a, name: str) -> np.ndarray:
@@ -154,7 +196,9 @@ def locate(mesh, points, start=None):
         start = topo.n_tets // 2
     if not 0 <= int(start) < topo.n_tets:
         raise ValueError(f"start tet {start} is out of range [0, {topo.n_tets})")
-    out = _locate_layout(topo, _points(mesh, "float64"), q, int(start))
+    out = _locate_layout(topo, topo.points(mesh, "float64"), q,
+                         int(topo.tet_old2new[int(start)]))
+    out = topo.tet_new2old[out]
     return int(out[0]) if single else out
 
 
@@ -244,9 +288,21 @@ def _broadcast_rays(origins, directions):
     return np.ascontiguousarray(o), d
 
 
-def _start_tets(topo, pts64, o, start_hint):
-    uniq, inv = np.unique(o, axis=0, return_inverse=True)
-    hint = topo.n_tets // 2 if start_hint is None else int(start_hint)
+def _start_tets(topo, pts64, o, start_hint=None):
+    """Layout tet of every ray origin, locating each distinct origin once.
+
+    start_hint is a mesh tet index (e.g. last frame's).  Returns (per-ray tets, distinct tets).
+    """
+    if len(o) and (o == o[0]).all():
+        uniq, inv = o[:1], np.zeros(len(o), np.int64)
+    else:
+        uniq, inv = np.unique(o, axis=0, return_inverse=True)
+    if start_hint is None:
+        hint = topo.n_tets // 2
+    else:
+        if not 0 <= int(start_hint) < topo.n_tets:
+            raise ValueError(f"start tet {start_hint} is out of range [0, {topo.n_tets})")
+        hint = int(topo.tet_old2new[int(start_hint)])
     tets = _locate_layout(topo, pts64, uniq, hint)
     return tets[inv.reshape(-1)], tets
 
@@ -283,11 +339,11 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
     precision = _check_precision(precision)
     o, d = _broadcast_rays(origins, directions)
     topo = _topology(mesh)
-    pts64 = _points(mesh, "float64")
+    pts64 = topo.points(mesh, "float64")
     start, _ = _start_tets(topo, pts64, o, start_tet)
     tm = _t_max_array(t_max, len(d))
     cap = DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
-    pts = pts64 if precision == "float64" else _points(mesh, "float32")
+    pts = pts64 if precision == "float64" else topo.points(mesh, "float32")
     r = _trace_prepared(topo, pts, precision, o, d, start, tm, cap)
     st = r["status"]
     return TraceResult(r["t"], r["face"], r["steps"], lost=int((st == _k.ST_LOST).sum()),

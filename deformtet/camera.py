@@ -1,0 +1,171 @@
+"""Pinhole camera: the one source of primary rays for every renderer.
+
+The tet walk, the kd-tree and Embree all take their rays from :meth:`Camera.rays`, so their
+images can be compared pixel by pixel.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def _vec3(v, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,) or not np.isfinite(a).all():
+        raise ValueError(f"{name} must be a finite 3-vector, got {v!r}")
+    return a
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera looking from ``eye`` at ``target``.
+
+    Parameters
+    ----------
+    eye, target : (3,) float64
+    up : (3,) float64
+        Approximate up direction (must not be parallel to the view direction).
+    fov_deg : float
+        Vertical field of view in degrees, in (0, 180).
+    width, height : int
+        Image size in pixels.
+
+    Notes
+    -----
+    Pixel (row i, column j) is sampled at its centre; row 0 is the top of the image and column 0
+    its left.  The ray through it has direction ``normalize(forward + x * right + y * up)`` with
+    ``x = (2 (j + 1/2) / width - 1) * tan(fov/2) * width / height`` and
+    ``y = (1 - 2 (i + 1/2) / height) * tan(fov/2)``, where ``forward``, ``right`` and ``up`` are
+    the orthonormal camera axes (:attr:`basis`).
+    """
+
+    eye: np.ndarray
+    target: np.ndarray
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    fov_deg: float = 45.0
+    width: int = 512
+    height: int = 512
+
+    def __post_init__(self):
+        eye = _vec3(self.eye, "eye")
+        target = _vec3(self.target, "target")
+        up = _vec3(self.up, "up")
+        if not np.any(eye != target):
+            raise ValueError("eye and target coincide; put the target somewhere in front of the "
+                             "eye")
+        fwd = (target - eye) / np.linalg.norm(target - eye)
+        if np.linalg.norm(up) == 0 or np.linalg.norm(np.cross(fwd, up)) < 1e-9 * np.linalg.norm(up):
+            raise ValueError(f"up {up.tolist()} is parallel to the view direction; pass another "
+                             "up vector, e.g. up=(0, 0, 1)")
+        fov = float(self.fov_deg)
+        if not 0.0 < fov < 180.0:
+            raise ValueError(f"fov_deg must lie in (0, 180), got {self.fov_deg!r}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if int(v) != v or int(v) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        object.__setattr__(self, "eye", eye)
+        object.__setattr__(self, "target", target)
+        object.__setattr__(self, "up", up)
+        object.__setattr__(self, "fov_deg", fov)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    @classmethod
+    def framing(cls, points, direction=(0.0, 0.0, -1.0), *, up=(0.0, 1.0, 0.0), fov_deg=30.0,
+                width=512, height=512, fill=1.0) -> "Camera":
+        """A camera looking along ``direction`` whose view the points' bounding box fills.
+
+        Parameters
+        ----------
+        points : (n, 3) float64
+        direction : (3,) float64
+            View direction (eye to target).
+        fill : float
+            Fraction of the smaller image side the bounding box spans (1.0: edge to edge).
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        d = _vec3(direction, "direction")
+        d = d / np.linalg.norm(d)
+        up_ = _vec3(up, "up")
+        right = np.cross(d, up_)
+        if np.linalg.norm(right) < 1e-9:
+            raise ValueError("up is parallel to direction; pass another up vector")
+        right /= np.linalg.norm(right)
+        upv = np.cross(right, d)
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        center = 0.5 * (lo + hi)
+        rel = p - center
+        if not 0.0 < float(fill) <= 1.0:
+            raise ValueError(f"fill must lie in (0, 1], got {fill!r}")
+        depth = rel @ d
+        tan_y = np.tan(np.radians(fov_deg) / 2.0) * float(fill)
+        tan_x = tan_y * width / height
+        # the smallest eye distance from the centre at which every point is inside the view:
+        # |x_i| <= tan_x (dist + depth_i) and likewise for y
+        need = np.maximum(np.abs(rel @ right) / tan_x, np.abs(rel @ upv) / tan_y) - depth
+        dist = max(float(need.max()), float((-depth).max()) * (1 + 1e-9) + 1e-12)
+        eye = center - dist * d
+        return cls(eye, center, up=upv, fov_deg=fov_deg, width=width, height=height)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width)."""
+        return (self.height, self.width)
+
+    @property
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(forward, right, up): orthonormal, right-handed as right = forward x up."""
+        fwd = self.target - self.eye
+        fwd = fwd / np.linalg.norm(fwd)
+        right = np.cross(fwd, self.up)
+        right /= np.linalg.norm(right)
+        up = np.cross(right, fwd)
+        return fwd, right, up
+
+    def directions(self) -> np.ndarray:
+        """(height * width, 3) float64 unit directions in row-major pixel order."""
+        fwd, right, up = self.basis
+        tan_y = np.tan(np.radians(self.fov_deg) / 2.0)
+        tan_x = tan_y * self.width / self.height
+        x = (2.0 * (np.arange(self.width) + 0.5) / self.width - 1.0) * tan_x
+        y = (1.0 - 2.0 * (np.arange(self.height) + 0.5) / self.height) * tan_y
+        d = (fwd[None, None, :] + x[None, :, None] * right[None, None, :]
+             + y[:, None, None] * up[None, None, :])
+        d = d.reshape(-1, 3)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def rays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Primary rays in row-major pixel order.
+
+        Returns
+        -------
+        origins : (height * width, 3) float64
+            All equal to ``eye`` (a read-only broadcast view).
+        directions : (height * width, 3) float64
+            Unit vectors.
+        """
+        d = self.directions()
+        o = np.broadcast_to(self.eye, d.shape)
+        return o, d
+
+    def project(self, points) -> np.ndarray:
+        """(n, 2) float64 (row, column) continuous pixel coordinates of world points.
+
+        The inverse of :meth:`rays`: the centre of pixel (i, j) projects to (i + 0.5, j + 0.5).
+        Points behind the eye get NaN.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.eye
+        fwd, right, up = self.basis
+        z = p @ fwd
+        tan_y = np.tan(np.radians(self.fov_deg) / 2.0)
+        tan_x = tan_y * self.width / self.height
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = (p @ right) / z / tan_x
+            y = (p @ up) / z / tan_y
+        col = (x + 1.0) * self.width / 2.0
+        row = (1.0 - y) * self.height / 2.0
+        out = np.stack([row, col], axis=1)
+        out[z <= 0] = np.nan
+        return out
