@@ -321,6 +321,15 @@ def _start_search(R, NB, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32
     perturbed ray misses that tet.  Searches the stars of the four vertices of t0 (every tet
     sharing a vertex with it).  Returns (tet, exit local face) or (-1, -1).
     """
+    # the usual case: the origin lies on a face of t0, and the tet across it is the start
+    for f in range(4):
+        u = NB[t0, f]
+        if u < 0:
+            continue
+        ex, en, t_out, t_in = _tet_pierced(R, pts, u, okx, oky, okz, kx, ky, kz, sx, sy, sz,
+                                           exact32)
+        if ex >= 0 and en >= 0 and t_in <= 0.0 <= t_out:
+            return u, ex
     cand = np.empty(_STAR_MAX, np.int64)
     nc = 0
     vis = np.empty(_STAR_MAX, np.int64)

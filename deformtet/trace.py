@@ -293,10 +293,18 @@ def _start_tets(topo, pts64, o, start_hint=None):
 
     start_hint is a mesh tet index (e.g. last frame's).  Returns (per-ray tets, distinct tets).
     """
-    if len(o) and (o == o[0]).all():
-        uniq, inv = o[:1], np.zeros(len(o), np.int64)
+    # runs of equal origins first (a camera, or rays grouped by origin), then the distinct ones
+    n = len(o)
+    new_run = np.ones(n, dtype=bool)
+    if n > 1:
+        new_run[1:] = (o[1:] != o[:-1]).any(axis=1)
+    heads = np.flatnonzero(new_run)
+    run_of = np.cumsum(new_run) - 1
+    if len(heads) == 1:
+        uniq, inv = o[:1], np.zeros(n, np.int64)
     else:
-        uniq, inv = np.unique(o, axis=0, return_inverse=True)
+        uniq, hinv = np.unique(o[heads], axis=0, return_inverse=True)
+        inv = hinv.reshape(-1)[run_of]
     if start_hint is None:
         hint = topo.n_tets // 2
     else:

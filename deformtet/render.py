@@ -1,0 +1,363 @@
+"""Render a TetMesh frame: camera rays, the tet walk (or any accelerator), Lambert shading with a
+point light and shadow rays, and the false-colour cost image.
+
+Shading lives in :func:`shade` so that every accelerator (kd-tree, Embree) renders with exactly
+the same camera, light and shading: ``render(mesh, camera, accelerator=tree)`` only swaps the ray
+queries.
+
+Shadow rays of the tet walk exploit ray connectivity (Lagae and Dutre 2008, section 5): a shadow
+ray starts in the tet on the near side of the hit face -- the tet the primary ray was in when it
+reached the surface -- entering that tet through the hit face, so it needs no point location and
+cannot hit its own face again.  Accelerators get the classic offset origin instead.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import trace as _trace
+from ._walk_kernels import ST_CAP, ST_LOST
+from .colormap import DEFAULT_COST_VMAX, cost_to_rgb
+
+#: Shadow-ray origins of the tet walk are moved inside the hit triangle so that no barycentric
+#: coordinate is below this (a relative quantity of the triangle, not a distance): the origin
+#: then projects strictly inside the hit face for every light direction but grazing ones.
+SHADOW_BARY_MIN = 1e-7
+#: Shadow-ray origins of other accelerators are offset along the normal by this fraction of the
+#: domain diagonal (their ray/triangle tests need the offset to leave the surface).
+SHADOW_OFFSET_REL_DIAG = 1e-7
+#: Ambient fraction of the Lambert shading (lets shadowed surfaces show).
+AMBIENT = 0.12
+#: Miss colour (linear RGB).
+BACKGROUND = (0.10, 0.11, 0.14)
+#: Surface colours (linear RGB) by surface id 1, 2, ... (cycled).
+PALETTE = ((0.80, 0.72, 0.60), (0.55, 0.70, 0.88), (0.62, 0.82, 0.55), (0.88, 0.55, 0.52),
+           (0.75, 0.62, 0.85), (0.85, 0.80, 0.45))
+#: Display gamma of the 8-bit images.
+GAMMA = 2.2
+
+
+@dataclass(frozen=True)
+class PointLight:
+    """A point light.
+
+    Parameters
+    ----------
+    position : (3,) float64
+    intensity : float
+        Scale of the Lambert term (no distance fall-off: the images stay comparable when the
+        light moves).
+    """
+
+    position: np.ndarray
+    intensity: float = 1.0
+
+    def __post_init__(self):
+        p = np.asarray(self.position, dtype=np.float64)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise ValueError(f"light position must be a finite 3-vector, got {self.position!r}")
+        if not np.isfinite(self.intensity) or self.intensity < 0:
+            raise ValueError(f"light intensity must be >= 0, got {self.intensity!r}")
+        object.__setattr__(self, "position", p)
+        object.__setattr__(self, "intensity", float(self.intensity))
+
+
+def default_light(camera) -> PointLight:
+    """Above, right of and behind the eye: ``eye + 0.5 d (up + right / 2 - forward)``, d the eye
+    to target distance."""
+    fwd, right, up = camera.basis
+    dist = float(np.linalg.norm(camera.target - camera.eye))
+    return PointLight(camera.eye + 0.5 * dist * (up + 0.5 * right - fwd))
+
+
+def _as_light(light, camera) -> PointLight:
+    if light is None:
+        return default_light(camera)
+    if isinstance(light, PointLight):
+        return light
+    return PointLight(light)
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """One rendered frame.
+
+    Attributes
+    ----------
+    image : (h, w, 3) uint8
+    depth : (h, w) float64
+        Distance to the hit, inf for a miss.
+    face : (h, w) int64
+        Index into ``mesh.surface().faces``, -1 for a miss.
+    steps : (h, w) int32
+        Tets visited by each primary ray (for an accelerator: the nodes it reports visiting, or
+        -1 when it reports none).
+    lost : int
+        Lost rays (primary and shadow); a lost primary ray is drawn as a miss, a lost shadow ray
+        as lit.
+    step_cap_hits : int
+        Rays stopped by the step cap (primary and shadow), drawn likewise.
+    seconds : float
+        Wall time of the whole render (location, primary rays, shadow rays, shading).
+    cost : (h, w, 3) uint8 or None
+        ``cost_to_rgb(steps)`` when ``cost_image=True`` (None if the accelerator reports no
+        counters).
+    timings : dict
+        Seconds of ``locate``, ``primary``, ``shadow`` and ``shade``.
+    counters : dict
+        ``primary_lost``, ``primary_step_cap_hits``, ``shadow_lost``, ``shadow_step_cap_hits``,
+        ``start_searches``, ``shadow_rays``, ``shadow_steps`` (total tets visited by shadow rays).
+    eye_tet : int or None
+        Mesh tet containing the eye (walk only): pass it as ``start_tet`` next frame.
+    """
+
+    image: np.ndarray
+    depth: np.ndarray
+    face: np.ndarray
+    steps: np.ndarray
+    lost: int
+    step_cap_hits: int
+    seconds: float
+    cost: np.ndarray | None = None
+    timings: dict = field(default_factory=dict)
+    counters: dict = field(default_factory=dict)
+    eye_tet: int | None = None
+
+
+# ----------------------------------------------------------------------------- shading
+def facing_normals(points, faces, face, directions) -> np.ndarray:
+    """Unit normals of the hit triangles, flipped to face the incoming rays.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    faces : (f, 3) int
+    face : (r,) int64
+        Hit triangle per ray, -1 for a miss (its normal is 0).
+    directions : (r, 3) float64
+
+    Returns
+    -------
+    (r, 3) float64
+    """
+    face = np.asarray(face)
+    out = np.zeros((len(face), 3))
+    hit = face >= 0
+    tri = np.asarray(points, dtype=np.float64)[np.asarray(faces)[face[hit]]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+    flip = np.einsum("ij,ij->i", n, directions[hit]) > 0
+    n[flip] *= -1
+    out[hit] = n
+    return out
+
+
+def light_directions(hit_points, light: PointLight):
+    """(unit directions to the light (r, 3), distances (r,))."""
+    v = light.position[None, :] - hit_points
+    dist = np.linalg.norm(v, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ldir = v / dist[:, None]
+    ldir[~(dist > 0)] = 0.0
+    return ldir, dist
+
+
+def shade(face, normals, light_dirs, visible, *, surface_ids=None, light_intensity=1.0,
+          ambient=AMBIENT, background=BACKGROUND) -> np.ndarray:
+    """Lambert shading with a point light, the same for every renderer.
+
+    Parameters
+    ----------
+    face : (r,) int64
+        Hit triangle per ray, -1 for a miss (drawn in ``background``).
+    normals : (r, 3) float64
+        Unit normals facing the viewer (:func:`facing_normals`).
+    light_dirs : (r, 3) float64
+        Unit directions from the hit points to the light (:func:`light_directions`).
+    visible : (r,) bool or None
+        The light is not occluded (shadow rays); None: no shadows.
+    surface_ids : (f,) int, optional
+        Surface (1-based) of each triangle, selecting the colour from ``PALETTE``.
+    light_intensity, ambient : float
+    background : (3,) float
+        Linear RGB of a miss.
+
+    Returns
+    -------
+    (r, 3) uint8
+        ``albedo * (ambient + (1 - ambient) * intensity * max(0, n . l) * visible)``, clipped to
+        [0, 1] and gamma-encoded (``GAMMA``).
+    """
+    face = np.asarray(face)
+    hit = face >= 0
+    r = len(face)
+    lin = np.empty((r, 3))
+    lin[:] = np.asarray(background, dtype=np.float64)
+    pal = np.asarray(PALETTE, dtype=np.float64)
+    if surface_ids is None:
+        albedo = np.broadcast_to(pal[0], (int(hit.sum()), 3))
+    else:
+        sid = np.asarray(surface_ids)[face[hit]]
+        albedo = pal[(np.maximum(sid, 1) - 1) % len(pal)]
+    lam = np.maximum(0.0, np.einsum("ij,ij->i", normals[hit], light_dirs[hit]))
+    lam = lam * float(light_intensity)
+    if visible is not None:
+        lam = lam * np.asarray(visible)[hit]
+    lin[hit] = albedo * (ambient + (1.0 - ambient) * lam)[:, None]
+    return np.round(np.clip(lin, 0.0, 1.0) ** (1.0 / GAMMA) * 255.0).astype(np.uint8)
+
+
+# ----------------------------------------------------------------------------- render
+def _call_accelerator(acc, origins, directions, t_max=None, stats=False):
+    """(t, face, nodes or None) from any accelerator; counters when it can return them."""
+    if stats:
+        try:
+            t, face, counters = acc.intersect(origins, directions, t_max, return_stats=True)
+            nodes = getattr(counters, "nodes", None)
+            return np.asarray(t, np.float64), np.asarray(face, np.int64), nodes
+        except TypeError:
+            pass
+    t, face = acc.intersect(origins, directions, t_max)
+    return np.asarray(t, np.float64), np.asarray(face, np.int64), None
+
+
+def render(mesh, camera, *, light=None, shadows=True, precision="float64", accelerator=None,
+           cost_image=False, start_tet=None, step_cap=None,
+           cost_vmax=DEFAULT_COST_VMAX) -> RenderResult:
+    """Render one frame of ``mesh`` seen by ``camera``.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+    camera : Camera
+    light : PointLight or (3,) float64, optional
+        Point light; default :func:`default_light`.
+    shadows : bool
+        Trace shadow rays.
+    precision : {"float64", "float32"}
+        Precision of the tet walk (ignored with an accelerator).
+    accelerator : object, optional
+        Anything with ``intersect(origins, directions, t_max=None) -> (t, face)`` over
+        ``mesh.surface().faces`` (kd-tree, Embree, :class:`deformtet.trace.TetWalk`); used
+        instead of the tet walk for primary and shadow rays.  If it accepts
+        ``return_stats=True`` and returns counters with ``nodes``, those become ``steps``.
+    cost_image : bool
+        Also return the false-colour image of ``steps`` (fixed scale, ``cost_vmax``).
+    start_tet : int, optional
+        Where locating the eye starts (e.g. last frame's ``eye_tet``).
+    step_cap : int, optional
+        Tets per ray before a ray is stopped and counted (default ``trace.DEFAULT_STEP_CAP``).
+
+    Returns
+    -------
+    RenderResult
+
+    Raises
+    ------
+    ValueError
+        The eye lies outside the domain, or bad arguments.
+    """
+    t_start = time.perf_counter()
+    precision = _trace._check_precision(precision)
+    light = _as_light(light, camera)
+    h, w = camera.shape
+    origins, dirs = camera.rays()
+    n = len(dirs)
+    timings = {"locate": 0.0, "primary": 0.0, "shadow": 0.0, "shade": 0.0}
+    counters = {"primary_lost": 0, "primary_step_cap_hits": 0, "shadow_lost": 0,
+                "shadow_step_cap_hits": 0, "start_searches": 0, "shadow_rays": 0,
+                "shadow_steps": 0}
+    eye_tet = None
+    cap = _trace.DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
+
+    if accelerator is None:
+        topo = _trace._topology(mesh)
+        pts64 = topo.points(mesh, "float64")
+        pts = pts64 if precision == "float64" else topo.points(mesh, "float32")
+        t0 = time.perf_counter()
+        _, eye_l = _trace._start_tets(topo, pts64, camera.eye[None, :], start_tet)
+        eye_tet = int(topo.tet_new2old[eye_l[0]])
+        timings["locate"] = time.perf_counter() - t0
+        o = np.ascontiguousarray(origins)
+        start = np.full(n, eye_l[0], dtype=np.int64)
+        r = _trace._trace_prepared(topo, pts, precision, o, dirs, start, np.full(n, np.inf), cap)
+        timings["primary"] = r["seconds"]
+        st = r["status"]
+        counters["primary_lost"] = int((st == ST_LOST).sum())
+        counters["primary_step_cap_hits"] = int((st == ST_CAP).sum())
+        counters["start_searches"] = r["searched"]
+        t, face, steps = r["t"], r["face"], r["steps"]
+        hit = face >= 0
+        # hit points from the walk's barycentrics (inside the hit triangle)
+        bary = r["bary"][hit]
+        vid = r["vid"][hit]
+        hitp = np.full((n, 3), np.nan)
+        hitp[hit] = np.einsum("ij,ijk->ik", bary, pts64[vid])
+    else:
+        t0 = time.perf_counter()
+        t, face, nodes = _call_accelerator(accelerator, origins, dirs, None, stats=True)
+        timings["primary"] = time.perf_counter() - t0
+        steps = (np.full(n, -1, np.int32) if nodes is None
+                 else np.asarray(nodes, dtype=np.int32))
+        hit = face >= 0
+        hitp = np.full((n, 3), np.nan)
+        hitp[hit] = origins[hit] + t[hit, None] * dirs[hit]
+
+    t0 = time.perf_counter()
+    normals = facing_normals(mesh.points, mesh.surface_faces, face, dirs)
+    ldir, ldist = light_directions(np.where(hit[:, None], hitp, 0.0), light)
+    lit = hit & (np.einsum("ij,ij->i", normals, ldir) > 0)
+    timings["shade"] += time.perf_counter() - t0
+
+    visible = None
+    if shadows:
+        visible = np.ones(n, dtype=bool)
+        idx = np.flatnonzero(lit)
+        counters["shadow_rays"] = int(len(idx))
+        if len(idx):
+            if accelerator is None:
+                # start on the hit face, in the tet the primary ray reached it from
+                b = np.maximum(r["bary"][idx], SHADOW_BARY_MIN)
+                b /= b.sum(axis=1, keepdims=True)
+                so = np.einsum("ij,ijk->ik", b, pts64[r["vid"][idx]])
+                sd, sdist = light_directions(so, light)
+                sr = _trace._trace_prepared(
+                    topo, pts, precision, so, sd, r["tet"][idx], sdist, cap,
+                    start_face=r["lface"][idx].astype(np.int8), ignore_tri=face[idx])
+                timings["shadow"] = sr["seconds"]
+                sst = sr["status"]
+                counters["shadow_lost"] = int((sst == ST_LOST).sum())
+                counters["shadow_step_cap_hits"] = int((sst == ST_CAP).sum())
+                counters["start_searches"] += sr["searched"]
+                counters["shadow_steps"] = int(sr["steps"].sum())
+                visible[idx] = sr["face"] < 0
+            else:
+                lo, hi = mesh.bounds
+                eps = SHADOW_OFFSET_REL_DIAG * float(np.linalg.norm(hi - lo))
+                nl = normals[idx]
+                so = hitp[idx] + eps * nl
+                sd, sdist = light_directions(so, light)
+                t0 = time.perf_counter()
+                _, sface, _ = _call_accelerator(accelerator, so, sd, sdist, stats=False)
+                timings["shadow"] = time.perf_counter() - t0
+                visible[idx] = (sface < 0) | (sface == face[idx])
+
+    t0 = time.perf_counter()
+    rgb = shade(face, normals, ldir, visible, surface_ids=mesh.surface_ids,
+                light_intensity=light.intensity)
+    cost = None
+    if cost_image and not (accelerator is not None and (steps < 0).all()):
+        cost = cost_to_rgb(steps.reshape(h, w), cost_vmax)
+    timings["shade"] += time.perf_counter() - t0
+
+    lost = counters["primary_lost"] + counters["shadow_lost"]
+    capped = counters["primary_step_cap_hits"] + counters["shadow_step_cap_hits"]
+    return RenderResult(
+        image=rgb.reshape(h, w, 3), depth=np.asarray(t, np.float64).reshape(h, w),
+        face=np.asarray(face, np.int64).reshape(h, w),
+        steps=np.asarray(steps, np.int32).reshape(h, w), lost=lost, step_cap_hits=capped,
+        seconds=time.perf_counter() - t_start, cost=cost, timings=timings, counters=counters,
+        eye_tet=eye_tet)
