@@ -104,6 +104,9 @@ class RenderResult:
     cost : (h, w, 3) uint8 or None
         ``cost_to_rgb(steps)`` when ``cost_image=True`` (None if the accelerator reports no
         counters).
+    shadowed : (h, w) bool or None
+        The hit point faces the light but a shadow ray found an occluder (None without
+        shadows).
     timings : dict
         Seconds of ``locate``, ``primary``, ``shadow`` and ``shade``.
     counters : dict
@@ -121,6 +124,7 @@ class RenderResult:
     step_cap_hits: int
     seconds: float
     cost: np.ndarray | None = None
+    shadowed: np.ndarray | None = None
     timings: dict = field(default_factory=dict)
     counters: dict = field(default_factory=dict)
     eye_tet: int | None = None
@@ -359,5 +363,6 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         image=rgb.reshape(h, w, 3), depth=np.asarray(t, np.float64).reshape(h, w),
         face=np.asarray(face, np.int64).reshape(h, w),
         steps=np.asarray(steps, np.int32).reshape(h, w), lost=lost, step_cap_hits=capped,
-        seconds=time.perf_counter() - t_start, cost=cost, timings=timings, counters=counters,
-        eye_tet=eye_tet)
+        seconds=time.perf_counter() - t_start, cost=cost,
+        shadowed=None if visible is None else (lit & ~visible).reshape(h, w), timings=timings,
+        counters=counters, eye_tet=eye_tet)

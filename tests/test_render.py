@@ -1,0 +1,204 @@
+"""render(): the walk against an independent brute-force accelerator, shading, shadows, cost."""
+import numpy as np
+import pytest
+
+from deformtet import TetMesh
+from deformtet.camera import Camera
+from deformtet.colormap import DEFAULT_COST_VMAX, cost_to_rgb
+from deformtet.render import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
+from deformtet.predicates import orient3d_exact
+from deformtet.trace import locate
+
+
+def unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+class BruteForce:
+    """Independent accelerator: every ray against every triangle (Moller & Trumbore 1997)."""
+
+    def __init__(self, vertices, faces):
+        tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        self.a, self.e1, self.e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+
+    def intersect(self, origins, directions, t_max=None):
+        o_all = np.asarray(origins, dtype=np.float64)
+        d_all = np.asarray(directions, dtype=np.float64)
+        n = len(d_all)
+        tm = np.full(n, np.inf) if t_max is None else np.broadcast_to(t_max, (n,))
+        t_out = np.full(n, np.inf)
+        f_out = np.full(n, -1, dtype=np.int64)
+        for s in range(0, n, 128):
+            o = o_all[s:s + 128, None]
+            d = d_all[s:s + 128, None]
+            p = np.cross(d, self.e2[None])
+            det = np.einsum("rfk,fk->rf", p, self.e1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / det
+                tv = o - self.a[None]
+                u = np.einsum("rfk,rfk->rf", tv, p) * inv
+                q = np.cross(tv, self.e1[None])
+                v = np.einsum("rfk,rfk->rf", d, q) * inv
+                t = np.einsum("rfk,fk->rf", q, self.e2) * inv
+            ok = (np.abs(det) > 1e-14) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+            ok &= t <= tm[s:s + 128, None]
+            t = np.where(ok, t, np.inf)
+            j = np.argmin(t, axis=1)
+            tj = t[np.arange(len(j)), j]
+            t_out[s:s + 128] = tj
+            f_out[s:s + 128] = np.where(np.isfinite(tj), j, -1)
+        return t_out, f_out
+
+
+class Counting(BruteForce):
+    """Reports fake per-ray counters, as a kd-tree does with return_stats=True."""
+
+    class _C:
+        def __init__(self, nodes):
+            self.nodes = nodes
+
+    def intersect(self, origins, directions, t_max=None, *, return_stats=False):
+        t, f = super().intersect(origins, directions, t_max)
+        if return_stats:
+            return t, f, self._C(np.arange(len(t), dtype=np.int32) % 200)
+        return t, f
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A floor slab and a sphere above it (the sphere shadows the floor) in a box."""
+    tetgen = pytest.importorskip("tetgen", reason="the tetgen extra builds the test scene")
+    import trimesh
+
+    floor = trimesh.creation.box(bounds=[[-1.5, -1.2, -1.5], [1.5, -1.0, 1.5]])
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    ball.apply_translation([0.0, -0.2, 0.0])
+    dom = trimesh.creation.box(bounds=[[-2.0, -2.0, -2.0], [2.0, 2.0, 2.0]])
+    parts = [floor, ball, dom]
+    v = np.vstack([p.vertices for p in parts])
+    offs = np.cumsum([0] + [len(p.vertices) for p in parts])
+    f = np.vstack([p.faces + o for p, o in zip(parts, offs)])
+    nodes, elems = tetgen.TetGen(v, f).tetrahedralize(switches="pq1.5YQ")[:2]
+    cen = nodes[elems].mean(axis=1)
+    labels = np.zeros(len(elems), int)
+    labels[floor.contains(cen)] = 1
+    labels[ball.contains(cen)] = 2
+    surf = np.vstack([floor.faces + offs[0], ball.faces + offs[1]])
+    return TetMesh.from_tets(nodes, elems, labels, constrained_faces=surf)
+
+
+CAM = Camera([0.0, 0.9, 1.7], [0.0, -0.7, 0.0], fov_deg=60, width=64, height=64)
+LIGHT = PointLight([0.1, 1.8, 0.2])
+
+
+@pytest.fixture(scope="module")
+def walk_render(scene):
+    return render(scene, CAM, light=LIGHT, cost_image=True)
+
+
+@pytest.fixture(scope="module")
+def brute_render(scene):
+    return render(scene, CAM, light=LIGHT, accelerator=BruteForce(scene.points,
+                                                                  scene.surface_faces))
+
+
+def test_result_contract(scene, walk_render):
+    r = walk_render
+    assert isinstance(r, RenderResult)
+    assert r.image.shape == (64, 64, 3) and r.image.dtype == np.uint8
+    assert r.depth.shape == (64, 64) and r.depth.dtype == np.float64
+    assert r.face.shape == (64, 64) and r.face.dtype == np.int64
+    assert r.steps.shape == (64, 64) and r.steps.dtype == np.int32
+    assert r.lost == 0 and r.step_cap_hits == 0
+    assert ((r.face == -1) == np.isinf(r.depth)).all()
+    assert (r.steps >= 1).all() and r.seconds > 0
+    assert 0.2 < (r.face >= 0).mean() < 1.0
+    # the reported eye tet contains the eye (exactly: no face sees it outside)
+    a, b, c, dd = scene.points[scene.tets[r.eye_tet]]
+    assert all(orient3d_exact(*f, CAM.eye) <= 0
+               for f in [(b, c, dd), (a, dd, c), (a, b, dd), (a, c, b)])
+    # and it is a good start for the next frame
+    assert locate(scene, CAM.eye, start=r.eye_tet) == r.eye_tet
+    np.testing.assert_array_equal(r.cost, cost_to_rgb(r.steps))
+    assert render(scene, CAM, light=LIGHT, shadows=False).shadowed is None
+
+
+def test_walk_matches_brute_force_accelerator(walk_render, brute_render):
+    w, b = walk_render, brute_render
+    assert ((w.face >= 0) == (b.face >= 0)).mean() >= 0.999
+    same = (w.face == b.face) & (w.face >= 0)
+    assert same.sum() >= 0.999 * (b.face >= 0).sum()
+    np.testing.assert_allclose(w.depth[same], b.depth[same], rtol=1e-9)
+    # shadows: walk (connectivity-started shadow rays) and brute force (offset origins) agree
+    assert b.shadowed.sum() > 50  # the sphere does shadow the floor
+    assert (w.shadowed == b.shadowed).mean() >= 0.995
+    close = (np.abs(w.image.astype(int) - b.image.astype(int)) <= 1).all(axis=-1)
+    assert close.mean() >= 0.995
+
+
+def test_lambert_shading_and_shadow_colour(scene, walk_render):
+    r = walk_render
+    o, d = CAM.rays()
+    face = r.face.ravel()
+    lit = (face >= 0) & ~r.shadowed.ravel()
+    i = np.flatnonzero(lit)
+    p = o[i] + r.depth.ravel()[i, None] * d[i]
+    tri = scene.points[scene.surface_faces[face[i]]]
+    n = unit(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    n[np.einsum("ij,ij->i", n, d[i]) > 0] *= -1
+    lam = np.maximum(0, np.einsum("ij,ij->i", n, unit(LIGHT.position - p)))
+    albedo = np.asarray(PALETTE)[scene.surface_ids[face[i]] - 1]
+    expect = np.round(np.clip(albedo * (AMBIENT + (1 - AMBIENT) * lam)[:, None], 0, 1)
+                      ** (1 / GAMMA) * 255)
+    img = r.image.reshape(-1, 3)
+    assert np.abs(img[i] - expect).max() <= 1
+    # shadowed points get the ambient term only
+    s = np.flatnonzero(r.shadowed.ravel())
+    amb = np.round((np.asarray(PALETTE)[scene.surface_ids[face[s]] - 1] * AMBIENT)
+                   ** (1 / GAMMA) * 255)
+    np.testing.assert_array_equal(img[s], amb)
+
+
+def test_float32_render_agrees(scene, walk_render):
+    r32 = render(scene, CAM, light=LIGHT, precision="float32")
+    assert r32.lost == 0 and r32.step_cap_hits == 0
+    assert (r32.face == walk_render.face).mean() >= 0.999
+    same = (r32.face == walk_render.face) & (r32.face >= 0)
+    np.testing.assert_allclose(r32.depth[same], walk_render.depth[same], rtol=1e-5)
+
+
+def test_accelerator_counters_become_steps(scene):
+    acc = Counting(scene.points, scene.surface_faces)
+    r = render(scene, CAM, light=LIGHT, accelerator=acc, cost_image=True, shadows=False)
+    np.testing.assert_array_equal(r.steps.ravel(), np.arange(64 * 64) % 200)
+    np.testing.assert_array_equal(r.cost, cost_to_rgb(r.steps))
+    plain = render(scene, CAM, light=LIGHT, accelerator=BruteForce(scene.points,
+                                                                   scene.surface_faces),
+                   cost_image=True, shadows=False)
+    assert plain.cost is None and (plain.steps == -1).all()
+
+
+def test_bad_input(scene):
+    with pytest.raises(ValueError, match="outside the tetrahedralized domain"):
+        render(scene, Camera([0, 0, 3.0], [0, 0, 0], width=4, height=4))
+    with pytest.raises(ValueError, match="light position"):
+        render(scene, CAM, light=[0, 1])
+    with pytest.raises(ValueError, match="precision"):
+        render(scene, CAM, precision="half")
+
+
+def test_cost_colour_scale():
+    lut_lo, lut_hi = cost_to_rgb(0), cost_to_rgb(DEFAULT_COST_VMAX)
+    assert lut_lo.shape == (3,) and lut_lo.dtype == np.uint8
+    assert (lut_lo != lut_hi).any()
+    # one fixed default scale; values above it saturate, negatives (no data) are black
+    np.testing.assert_array_equal(cost_to_rgb(10 * DEFAULT_COST_VMAX), lut_hi)
+    np.testing.assert_array_equal(cost_to_rgb([5, 50]), cost_to_rgb([5, 50], DEFAULT_COST_VMAX))
+    np.testing.assert_array_equal(cost_to_rgb(-1), [0, 0, 0])
+    img = cost_to_rgb(np.arange(12).reshape(3, 4), vmax=11)
+    assert img.shape == (3, 4, 3)
+    np.testing.assert_array_equal(img[0, 0], lut_lo)
+    np.testing.assert_array_equal(img[-1, -1], lut_hi)
+    with pytest.raises(ValueError, match="vmax"):
+        cost_to_rgb([1, 2], vmax=0)

@@ -1,0 +1,414 @@
+"""The tet walk: watertightness, agreement with independent ray/triangle oracles, location."""
+import itertools
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from deformtet import TetMesh
+from deformtet import _walk_kernels as K
+from deformtet.predicates import orient3d_exact
+from deformtet.trace import TetWalk, intersect, locate
+
+PRECISIONS = ["float64", "float32"]
+
+
+# ----------------------------------------------------------------------------- scenes
+def kuhn_grid(n):
+    """Kuhn/Freudenthal subdivision of [0, n]^3: 6 tets per unit cube, integer vertices."""
+    g = np.arange(n + 1)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3).astype(float)
+
+    def idx(c):
+        return (c[0] * (n + 1) + c[1]) * (n + 1) + c[2]
+
+    tets = []
+    for cube in itertools.product(range(n), repeat=3):
+        for perm in itertools.permutations(range(3)):
+            c = list(cube)
+            vs = [idx(c)]
+            for ax in perm:
+                c[ax] += 1
+                vs.append(idx(c))
+            tets.append(vs)
+    return pts, np.array(tets)
+
+
+def kuhn_box_mesh(n=6, lo=2, hi=4):
+    """Kuhn grid with the tets inside [lo, hi]^3 labelled 1: the box surface is constrained."""
+    pts, tets = kuhn_grid(n)
+    cen = pts[tets].mean(axis=1)
+    labels = ((cen > lo) & (cen < hi)).all(axis=1).astype(int)
+    return TetMesh.from_tets(pts, tets, labels)
+
+
+def kuhn_wall_mesh(n=4):
+    """Kuhn grid with every face in the plane x == y constrained (an open, slanted wall) and the
+    faces of the cube face z == 1 inside [0, 2]^2 (a second, axis-aligned patch)."""
+    pts, tets = kuhn_grid(n)
+    faces = np.sort(tets[:, [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]]].reshape(-1, 3), axis=1)
+    faces = np.unique(faces, axis=0)
+    p = pts[faces]
+    wall = (p[:, :, 0] == p[:, :, 1]).all(axis=1)
+    patch = (p[:, :, 2] == 1).all(axis=1) & (p[:, :, :2] <= 2).all(axis=(1, 2))
+    return TetMesh.from_tets(pts, tets, np.zeros(len(tets), int),
+                             constrained_faces=faces[wall | patch])
+
+
+def icosphere(subdiv=3, radius=1.0, jitter=0.0, seed=0):
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=subdiv, radius=radius)
+    v = np.asarray(s.vertices, dtype=np.float64)
+    if jitter:
+        rng = np.random.default_rng(seed)
+        v = v * (1.0 + jitter * rng.uniform(-1, 1, (len(v), 1)))
+    return v, np.asarray(s.faces)
+
+
+def tetgen_scene(surfaces, lo, hi, switches="pq1.5YQ"):
+    """Tetrahedralize closed surfaces inside the box [lo, hi]^3 with TetGen directly."""
+    tetgen = pytest.importorskip("tetgen", reason="the tetgen extra builds the test meshes")
+    import trimesh
+
+    lo = np.full(3, lo, float) if np.isscalar(lo) else np.asarray(lo, float)
+    hi = np.full(3, hi, float) if np.isscalar(hi) else np.asarray(hi, float)
+    box = trimesh.creation.box(bounds=[lo, hi])
+    vs, fs, off = [], [], 0
+    for v, f in surfaces + [(np.asarray(box.vertices), np.asarray(box.faces))]:
+        vs.append(v)
+        fs.append(f + off)
+        off += len(v)
+    v_all, f_all = np.vstack(vs), np.vstack(fs)
+    nodes, elems = tetgen.TetGen(v_all, f_all).tetrahedralize(switches=switches)[:2]
+    cen = nodes[elems].mean(axis=1)
+    labels = np.zeros(len(elems), int)
+    for s, (v, f) in enumerate(surfaces, start=1):
+        inside = trimesh.Trimesh(v, f, process=False).contains(cen)
+        labels[inside] = s
+    surf_faces = np.vstack(fs[:-1])
+    return TetMesh.from_tets(nodes, elems, labels, constrained_faces=surf_faces)
+
+
+# ----------------------------------------------------------------------------- oracles
+def moller_trumbore(vertices, faces, origins, dirs, eps=1e-12):
+    """Nearest hit per ray against every triangle (numpy, Moller & Trumbore 1997).
+
+    Returns t (inf for a miss), face (-1) and the smallest barycentric coordinate of the hit
+    (how close the hit is to an edge of its triangle).
+    """
+    tri = vertices[faces]
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    n = len(origins)
+    t_out = np.full(n, np.inf)
+    f_out = np.full(n, -1)
+    b_out = np.zeros(n)
+    for s in range(0, n, 256):
+        o = origins[s:s + 256, None, :]
+        d = dirs[s:s + 256, None, :]
+        p = np.cross(d, e2[None])
+        det = np.einsum("rfk,fk->rf", p, e1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / det
+            tv = o - a[None]
+            u = np.einsum("rfk,rfk->rf", tv, p) * inv
+            q = np.cross(tv, e1[None])
+            v = np.einsum("rfk,rfk->rf", d, q) * inv
+            t = np.einsum("rfk,fk->rf", q, e2) * inv
+        ok = (np.abs(det) > eps) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+        t = np.where(ok, t, np.inf)
+        j = np.argmin(t, axis=1)
+        r = np.arange(len(j))
+        t_out[s:s + 256] = t[r, j]
+        f_out[s:s + 256] = np.where(np.isfinite(t[r, j]), j, -1)
+        b_out[s:s + 256] = np.minimum(np.minimum(u[r, j], v[r, j]), 1 - u[r, j] - v[r, j])
+    return t_out, f_out, b_out
+
+
+def unit(v):
+    v = np.asarray(v, dtype=np.float64)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def slab(o, d, lo, hi):
+    """Entry and exit distance of the line o + t d through the box [lo, hi]^3."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - o) / d
+        t2 = (hi - o) / d
+    inside = (o >= lo) & (o <= hi)
+    tn = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)).max(axis=1)
+    tf = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)).min(axis=1)
+    return tn, tf
+
+
+# ----------------------------------------------------------------------------- edge signs
+def test_edge_sign_is_antisymmetric_and_exact():
+    rng = np.random.default_rng(1)
+    # generic values, exact zeros, and nearly-degenerate products
+    vals = np.concatenate([rng.normal(size=200), np.zeros(50), np.ones(50),
+                           1.0 + rng.integers(-3, 4, 100) * 2.0**-52])
+    for _ in range(4000):
+        ax, ay, bx, by = rng.choice(vals, 4)
+        for exact32 in (False, True):
+            if exact32:
+                ax, ay, bx, by = (float(np.float32(x)) for x in (ax, ay, bx, by))
+            s_ab = K._side(3, ax, ay, 7, bx, by, exact32)
+            s_ba = K._side(7, bx, by, 3, ax, ay, exact32)
+            assert s_ab == -s_ba and s_ab in (-1, 1)
+            exact = Fraction(ax) * Fraction(by) - Fraction(ay) * Fraction(bx)
+            if exact != 0:
+                assert s_ab == (1 if exact > 0 else -1)
+
+
+def test_exact_sign_resolves_cancellation():
+    # ax*by and ay*bx agree to the last bit in floating point but differ exactly
+    a = 1.0 + 2.0**-30
+    b = 1.0 - 2.0**-30
+    c = 1.0 + 2.0**-29
+    for ax, ay, bx, by in [(a, 1.0, 1.0, b), (c, a, b, 1.0), (a, b, a, b), (1e-200, 1e-200, 3.0, 3.0)]:
+        exact = Fraction(ax) * Fraction(by) - Fraction(ay) * Fraction(bx)
+        s = K._exact_sign2(ax, ay, bx, by)
+        assert s == (exact > 0) - (exact < 0)
+
+
+# ----------------------------------------------------------------------------- watertightness
+@pytest.fixture(scope="module")
+def kuhn_box():
+    return kuhn_box_mesh()
+
+
+def lattice_rays(n=6, lo=2, hi=4, comps=(0, 1, -1, 2, -2, 4, -4, 3)):
+    """Origins on the half-integer lattice (vertices, edge midpoints, face and cube centres of the
+    Kuhn grid) and integer directions: many rays pass exactly through vertices, along edges and
+    inside faces."""
+    d = unit([v for v in itertools.product(comps, repeat=3) if any(v)])
+    g = np.arange(1, 2 * n) / 2.0
+    o = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    in_box = ((o >= lo) & (o <= hi)).all(axis=1)
+    on_surface = in_box & ((o == lo) | (o == hi)).any(axis=1)
+    o = o[~on_surface]  # a ray starting on the surface has no well-defined first hit
+    return np.repeat(o, len(d), axis=0), np.tile(d, (len(o), 1))
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_kuhn_lattice_rays_watertight(kuhn_box, precision):
+    lo, hi = 2.0, 4.0
+    o, d = lattice_rays()
+    assert len(o) > 600_000  # with both precisions, over 10^6 degenerate-rich rays
+    res = intersect(kuhn_box, o, d, precision=precision)
+    t, face, steps = res
+    assert res.lost == 0
+    assert res.step_cap_hits == 0
+    assert res.start_searches > 0  # origins on vertices / edges / faces were exercised
+    assert steps.min() >= 1
+    tol = 1e-12 if precision == "float64" else 1e-6
+    tn, tf = slab(o, d, lo, hi)
+    # every ray from inside the box hits its surface, exactly where the box says
+    inside = ((o > lo) & (o < hi)).all(axis=1)
+    assert np.isfinite(t[inside]).all() and (face[inside] >= 0).all()
+    np.testing.assert_allclose(t[inside], tf[inside], rtol=tol, atol=tol)
+    # from outside: clear hits (interior of a box side) and clear misses must agree exactly
+    out = ~inside
+    with np.errstate(invalid="ignore"):
+        hp = o + np.where(np.isfinite(tn), tn, 0.0)[:, None] * d
+    n_planes = ((np.abs(hp - lo) < 1e-9) | (np.abs(hp - hi) < 1e-9)).sum(axis=1)
+    clear_hit = out & (tn > 0) & (tn < tf - 1e-9) & (n_planes == 1)
+    clear_miss = out & ((tn > tf + 1e-9) | (tf < 0))
+    assert clear_hit.sum() > 10_000 and clear_miss.sum() > 100_000
+    assert (face[clear_hit] >= 0).all()
+    np.testing.assert_allclose(t[clear_hit], tn[clear_hit], rtol=tol, atol=tol)
+    assert (face[clear_miss] == -1).all() and np.isinf(t[clear_miss]).all()
+    # every reported hit lies on the box surface, on the face that was reported
+    hit = face >= 0
+    p = o[hit] + t[hit, None] * d[hit]
+    tri = kuhn_box.points[kuhn_box.surface_faces[face[hit]]]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    assert np.abs(np.einsum("ij,ij->i", p - tri[:, 0], n)).max() < 1e-9 if precision == "float64" \
+        else np.abs(np.einsum("ij,ij->i", p - tri[:, 0], n)).max() < 1e-5
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_kuhn_wall_degenerate_rays_and_oracle(precision):
+    mesh = kuhn_wall_mesh()
+    # degenerate rays: lattice origins, integer directions (through vertices, along edges,
+    # inside the constrained plane x == y)
+    comps = (0, 1, -1, 2, -2)
+    d = unit([v for v in itertools.product(comps, repeat=3) if any(v)])
+    g = np.arange(1, 8) / 2.0
+    o = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    oo, dd = np.repeat(o, len(d), axis=0), np.tile(d, (len(o), 1))
+    res = intersect(mesh, oo, dd, precision=precision)
+    assert res.lost == 0 and res.step_cap_hits == 0
+    # generic rays: same answer as an independent brute-force test on mesh.surface()
+    rng = np.random.default_rng(7)
+    o = rng.uniform(0.05, 3.95, (20000, 3))
+    d = unit(rng.normal(size=(20000, 3)))
+    t, face, _ = intersect(mesh, o, d, precision=precision)
+    surf = mesh.surface()
+    t_ref, f_ref, b_ref = moller_trumbore(np.asarray(surf.vertices), np.asarray(surf.faces), o, d)
+    clear = b_ref > 1e-6  # not within rounding of a triangle edge
+    clear |= f_ref < 0
+    assert (face[clear] == f_ref[clear]).all()
+    both = clear & (f_ref >= 0)
+    tol = 1e-10 if precision == "float64" else 1e-5
+    np.testing.assert_allclose(t[both], t_ref[both], rtol=tol, atol=tol)
+
+
+@pytest.fixture(scope="module")
+def sphere_scene():
+    v, f = icosphere(subdiv=3, radius=1.0, jitter=0.05, seed=3)
+    return tetgen_scene([(v, f)], -2.0, 2.0)
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_closed_surface_interior_rays_all_hit(sphere_scene, precision):
+    """pbrt's Triangle.Watertight in the tet mesh: from inside a closed jittered sphere every
+    ray must hit it."""
+    rng = np.random.default_rng(11)
+    n = 100_000
+    o = unit(rng.normal(size=(n, 3))) * rng.uniform(0.0, 0.9, (n, 1)) ** (1 / 3) * 0.9
+    d = unit(rng.normal(size=(n, 3)))
+    res = intersect(sphere_scene, o, d, precision=precision)
+    t, face, _ = res
+    assert res.lost == 0 and res.step_cap_hits == 0
+    assert (face >= 0).all() and np.isfinite(t).all()
+    assert (t > 0).all() and (t < 2.0).all()  # |o| < 0.87, the sphere lies within r < 1.05
+    # rays aimed from the box at the sphere's centre hit it too
+    o2 = unit(rng.normal(size=(n, 3))) * 1.7
+    d2 = unit(-o2 + rng.normal(scale=1e-3, size=o2.shape))
+    res2 = intersect(sphere_scene, o2, d2, precision=precision)
+    assert res2.lost == 0 and (res2.face >= 0).all()
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_agrees_with_brute_force_on_same_triangles(sphere_scene, precision):
+    rng = np.random.default_rng(5)
+    n = 20000
+    o = rng.uniform(-1.9, 1.9, (n, 3))
+    d = unit(rng.normal(size=(n, 3)))
+    t, face, steps = intersect(sphere_scene, o, d, precision=precision)
+    surf = sphere_scene.surface()
+    t_ref, f_ref, b_ref = moller_trumbore(np.asarray(surf.vertices), np.asarray(surf.faces), o, d)
+    clear = (b_ref > 1e-7) | (f_ref < 0)
+    assert clear.mean() > 0.99
+    assert ((face >= 0) == (f_ref >= 0)).mean() > 0.9999
+    assert (face[clear] == f_ref[clear]).mean() > 0.9999
+    both = (face == f_ref) & (face >= 0)
+    # float32 vertices: errors of about 1e-7 of the coordinates (~2), not of t
+    rtol, atol = (1e-9, 1e-12) if precision == "float64" else (1e-5, 1e-6)
+    np.testing.assert_allclose(t[both], t_ref[both], rtol=rtol, atol=atol)
+
+
+def test_deformed_frame_and_t_max(sphere_scene):
+    # a new frame (same topology, moved points) reuses the cached layout and stays exact
+    p = sphere_scene.points
+    moved = sphere_scene.with_points(p + 0.02 * np.sin(3 * p[:, [1, 2, 0]]))
+    assert (moved.volumes() > 0).all()
+    rng = np.random.default_rng(9)
+    o = rng.uniform(-1.5, 1.5, (5000, 3))
+    d = unit(rng.normal(size=(5000, 3)))
+    t, face, _ = intersect(moved, o, d)
+    surf = moved.surface()
+    t_ref, f_ref, b_ref = moller_trumbore(np.asarray(surf.vertices), np.asarray(surf.faces), o, d)
+    clear = (b_ref > 1e-7) | (f_ref < 0)
+    assert (face[clear] == f_ref[clear]).all()
+    # t_max turns farther hits into misses
+    tm = np.where(np.isfinite(t), 0.5 * t, 1.0)
+    t2, face2, _ = intersect(moved, o, d, t_max=tm)
+    assert (face2 == -1).all() and np.isinf(t2).all()
+
+
+def test_step_cap_is_counted(sphere_scene):
+    o = np.zeros((100, 3))
+    d = unit(np.random.default_rng(2).normal(size=(100, 3)))
+    res = intersect(sphere_scene, o, d, step_cap=2)
+    full = intersect(sphere_scene, o, d)
+    assert res.step_cap_hits == int((full.steps > 2).sum()) > 0
+    assert (res.face[full.steps > 2] == -1).all()
+
+
+def test_tetwalk_accelerator_interface(sphere_scene):
+    rng = np.random.default_rng(4)
+    o = rng.uniform(-1.5, 1.5, (1000, 3))
+    d = unit(rng.normal(size=(1000, 3)))
+    acc = TetWalk(sphere_scene)
+    t, face = acc.intersect(o, d)
+    t2, face2, _ = intersect(sphere_scene, o, d)
+    np.testing.assert_array_equal(face, face2)
+    np.testing.assert_array_equal(t, t2)
+    assert acc.lost == 0
+
+
+# ----------------------------------------------------------------------------- location
+def test_locate_returns_containing_tet(sphere_scene):
+    rng = np.random.default_rng(8)
+    q = rng.uniform(-1.99, 1.99, (300, 3))
+    tets = locate(sphere_scene, q)
+    p = sphere_scene.points
+
+    def contains(ti, qi):
+        a, b, c, dd = p[sphere_scene.tets[ti]]
+        # inside or on the boundary of the positive tet: no face sees q strictly outside
+        return all(orient3d_exact(*f, qi) <= 0
+                   for f in [(b, c, dd), (a, dd, c), (a, b, dd), (a, c, b)])
+
+    assert all(contains(ti, qi) for qi, ti in zip(q, tets))
+    # from another start tet (last frame's answer) the walk still ends in a containing tet
+    hinted = locate(sphere_scene, q[:50], start=int(tets[-1]))
+    assert all(contains(ti, qi) for qi, ti in zip(q[:50], hinted))
+    single = locate(sphere_scene, q[0])
+    assert isinstance(single, int) and contains(single, q[0])
+
+
+def test_origin_outside_domain_is_a_clear_error(sphere_scene):
+    with pytest.raises(ValueError, match="outside the tetrahedralized domain"):
+        locate(sphere_scene, [5.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="outside the tetrahedralized domain"):
+        intersect(sphere_scene, [0.0, 0.0, 2.5], [[0.0, 0.0, 1.0]])
+
+
+def test_bad_input_errors(sphere_scene):
+    with pytest.raises(ValueError, match="unit vectors"):
+        intersect(sphere_scene, np.zeros(3), [[0.0, 0.0, 2.0]])
+    with pytest.raises(ValueError, match="precision"):
+        intersect(sphere_scene, np.zeros(3), [[0.0, 0.0, 1.0]], precision="float16")
+    with pytest.raises(ValueError, match="same shape"):
+        intersect(sphere_scene, np.zeros((2, 3)), np.tile([0.0, 0.0, 1.0], (3, 1)))
+    with pytest.raises(ValueError, match="NaN"):
+        intersect(sphere_scene, [np.nan, 0, 0], [[0.0, 0.0, 1.0]])
+
+
+# ----------------------------------------------------------------------------- Embree
+@pytest.fixture(scope="module")
+def elephant():
+    import deformtet
+
+    if not hasattr(deformtet, "tetrahedralize"):
+        pytest.skip("deformtet.tetrahedralize is not available")
+    pytest.importorskip("tetgen", reason="the tetgen extra builds the elephant mesh")
+    return deformtet.tetrahedralize("elephant.off", backend="tetgen", progress=False)
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_agrees_with_embree_on_elephant(elephant, precision):
+    pytest.importorskip("embreex", reason="the embree extra (embreex) is the anchor")
+    from deformtet.camera import Camera
+    from deformtet.embree import EmbreeScene
+
+    lo, hi = elephant.bounds
+    cam = Camera(eye=[0.1, 0.2, 0.6], target=[0.0, 0.0, 0.0], fov_deg=60, width=128,
+                 height=128)
+    assert ((cam.eye > lo) & (cam.eye < hi)).all()
+    o, d = cam.rays()
+    res = intersect(elephant, o, d, precision=precision)
+    assert res.lost == 0 and res.step_cap_hits == 0
+    es = EmbreeScene(elephant.points, elephant.surface_faces)
+    te, fe = es.intersect(o, d)  # Embree's face, t recomputed in float64 on that face
+    hit_agree = ((res.face >= 0) == (fe >= 0)).mean()
+    assert hit_agree >= 0.9999
+    assert (fe >= 0).mean() > 0.3
+    same = (res.face == fe) & (fe >= 0)
+    assert same.mean() / (fe >= 0).mean() > 0.999
+    rel = np.abs(res.t[same] - te[same]) / te[same]
+    assert rel.max() < (1e-9 if precision == "float64" else 1e-5)
