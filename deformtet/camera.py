@@ -83,7 +83,8 @@ class Camera:
         direction : (3,) float64
             View direction (eye to target).
         fill : float
-            Fraction of the smaller image side the bounding box spans (1.0: edge to edge).
+            How much of the view the points span: 1.0 puts the outermost point on the image
+            border, larger values zoom in (cropping the points), smaller ones leave a margin.
         """
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         d = _vec3(direction, "direction")
@@ -97,8 +98,8 @@ class Camera:
         lo, hi = p.min(axis=0), p.max(axis=0)
         center = 0.5 * (lo + hi)
         rel = p - center
-        if not 0.0 < float(fill) <= 1.0:
-            raise ValueError(f"fill must lie in (0, 1], got {fill!r}")
+        if not (np.isfinite(fill) and float(fill) > 0.0):
+            raise ValueError(f"fill must be a positive number, got {fill!r}")
         depth = rel @ d
         tan_y = np.tan(np.radians(fov_deg) / 2.0) * float(fill)
         tan_x = tan_y * width / height

@@ -1,0 +1,157 @@
+"""Benchmark the tet walk against Embree on the same primary rays (same run, medians).
+
+    PYTHONPATH=. python bench/bench_walk.py [--size 512] [--repeats 7] [--backend tetgen]
+
+Builds (or loads from the build cache) a constrained quality tetrahedralization of
+armadillo.off whose domain also contains the eye, frames the model with a pinhole camera, warms
+every kernel up, then times the walk's primary-ray trace (rays in render()'s 16x16 tile order) (float64 and float32) and Embree's trace
+of the same rays, with 1 thread and with all threads.  Reported per configuration: tets visited
+per ray (all rays, and rays that hit), ns per tet step per core (median trace time x threads /
+tet steps; also from the fastest repeat, the figure least disturbed by other processes on a
+shared machine), rays per second and the walk / Embree trace-time ratio (medians).  The load
+average is printed before and after: on a loaded machine every figure is pessimistic.  Also checks the full image against Embree (hit/miss
+agreement, float64 depth on the faces both report) and reports what float32 costs in depth.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numba
+import numpy as np
+
+import deformtet
+from deformtet import trace
+from deformtet.camera import Camera
+
+
+def _runs(fn, repeats):
+    """(median, min) of the kernel seconds reported by fn() over repeats, and the last output."""
+    secs = []
+    for _ in range(repeats):
+        out = fn()
+        secs.append(out["seconds"])
+    return float(np.median(secs)), float(np.min(secs)), out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--mesh", default="armadillo.off")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--backend", default="tetgen")
+    ap.add_argument("--fov", type=float, default=40.0)
+    ap.add_argument("--threads", type=int, nargs="*", default=None,
+                    help="thread counts to time (default: 1 and all)")
+    ap.add_argument("--fill", type=float, default=1.0,
+                    help="Camera.framing fill (1: the model's bounding box spans the view)")
+    args = ap.parse_args(argv)
+
+    try:
+        from deformtet.embree import EmbreeScene, has_embree
+        embree_ok = has_embree()
+    except ImportError:
+        embree_ok = False
+
+    surf = deformtet.load_surface(args.mesh)
+    cam = Camera.framing(surf.vertices, direction=(0.0, 0.0, -1.0), fov_deg=args.fov,
+                         width=args.size, height=args.size, fill=args.fill)
+    lo = np.minimum(surf.vertices.min(axis=0), cam.eye)
+    hi = np.maximum(surf.vertices.max(axis=0), cam.eye)
+    pad = 0.05 * np.linalg.norm(hi - lo)
+    t0 = time.perf_counter()
+    mesh = deformtet.tetrahedralize(args.mesh, backend=args.backend, progress=False,
+                                    domain=np.stack([lo - pad, hi + pad]))
+    print(f"mesh: {mesh}  ({time.perf_counter() - t0:.1f} s incl. cache)  "
+          f"{len(mesh.surface_faces)} constrained triangles")
+    from deformtet.render import tile_order
+
+    o, d = cam.rays()
+    order = tile_order(args.size, args.size)  # render()'s ray order; Embree gets the same
+    o, d = np.ascontiguousarray(o[order]), np.ascontiguousarray(d[order])
+    n = len(d)
+    topo = trace._topology(mesh)
+    pts = {p: topo.points(mesh, p) for p in trace.PRECISIONS}
+    start_l, _ = trace._start_tets(topo, pts["float64"], cam.eye[None, :])
+    start = np.full(n, start_l[0], dtype=np.int64)
+    orig = np.ascontiguousarray(o)
+    tmax = np.full(n, np.inf)
+
+    def walk(prec):
+        return trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
+                                     trace.DEFAULT_STEP_CAP)
+
+    es = EmbreeScene(mesh.points, mesh.surface_faces) if embree_ok else None
+    es_fast = EmbreeScene(mesh.points, mesh.surface_faces, robust=False) if embree_ok else None
+    # warm up every kernel (compilation is not timed)
+    for p in trace.PRECISIONS:
+        walk(p)
+    if es is not None:
+        es.intersect(o[:4096], d[:4096])
+        es_fast.intersect(o[:4096], d[:4096])
+
+    import os
+
+    all_threads = numba.config.NUMBA_NUM_THREADS
+    print(f"\n{args.size}x{args.size} primary rays, eye {np.round(cam.eye, 3).tolist()}, "
+          f"{args.repeats} repeats (medians); machine: {all_threads} threads, load average "
+          f"{os.getloadavg()[0]:.2f}")
+    hdr = (f"{'threads':>7} {'backend':<18} {'trace s':>8} {'Mrays/s':>8} {'tets/ray':>9} "
+           f"{'tets/hit':>9} {'ns/step/core':>13} {'(fastest)':>10} {'vs Embree':>10}")
+    print(hdr)
+    print("-" * len(hdr))
+    results = {}
+    for threads in (args.threads or sorted({1, all_threads})):
+        numba.set_num_threads(threads)
+        emb = {}
+        if es is not None:
+            for name, scene in (("embree robust", es), ("embree fast", es_fast)):
+                def run_e(scene=scene):
+                    scene.intersect(o, d, refine=False, n_threads=threads)
+                    return scene.timings["trace"]
+                vals = [run_e() for _ in range(args.repeats)]
+                emb[name] = float(np.median(vals))
+        for prec in trace.PRECISIONS:
+            sec, fastest, r = _runs(lambda: walk(prec), args.repeats)
+            steps = r["steps"].astype(np.int64)
+            hit = r["face"] >= 0
+            ratio = sec / emb["embree robust"] if emb else float("nan")
+            results[(threads, prec)] = (sec, r)
+            print(f"{threads:>7} {'walk ' + prec:<18} {sec:>8.4f} {n / sec / 1e6:>8.2f} "
+                  f"{steps.mean():>9.1f} {steps[hit].mean():>9.1f} "
+                  f"{sec * threads / steps.sum() * 1e9:>13.2f} "
+                  f"{fastest * threads / steps.sum() * 1e9:>10.2f} "
+                  f"{ratio:>10.2f}")
+        for name, sec in emb.items():
+            print(f"{threads:>7} {name:<18} {sec:>8.4f} {n / sec / 1e6:>8.2f} {'':>9} {'':>9} "
+                  f"{'':>13} {'':>10} {sec / emb['embree robust']:>10.2f}")
+    numba.set_num_threads(all_threads)
+
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    last = (args.threads or sorted({1, all_threads}))[-1]
+    r64 = results[(last, "float64")][1]
+    r32 = results[(last, "float32")][1]
+    st = r64["status"]
+    print(f"\nlost rays: {int((st == 3).sum())}, step-cap hits: {int((st == 2).sum())}, "
+          f"start searches: {r64['searched']}; hit fraction {np.mean(r64['face'] >= 0):.3f}")
+    if es is not None:
+        te, fe = es.intersect(o, d)  # Embree's face, t recomputed in float64 on that face
+        agree = np.mean((fe >= 0) == (r64["face"] >= 0))
+        same = (fe == r64["face"]) & (fe >= 0)
+        rel = np.abs(r64["t"][same] - te[same]) / te[same]
+        tfar = es._scene.run(o.astype(np.float32), d.astype(np.float32), output=1)["tfar"]
+        rel_e32 = np.abs(r64["t"][same] - tfar[same]) / r64["t"][same]
+        print(f"vs Embree (full image): hit/miss agreement {agree * 100:.4f}% "
+              f"({int(np.sum((fe >= 0) != (r64['face'] >= 0)))} pixels differ), same face on "
+              f"{same.sum() / max(1, (fe >= 0).sum()) * 100:.4f}% of hits, float64 depth "
+              f"max rel diff {rel.max():.2e} (Embree's own float32 t: {rel_e32.max():.2e})")
+    same32 = (r32["face"] == r64["face"]) & (r64["face"] >= 0)
+    rel32 = np.abs(r32["t"][same32] - r64["t"][same32]) / r64["t"][same32]
+    print(f"float32 walk vs float64 walk: same face on "
+          f"{same32.sum() / max(1, (r64['face'] >= 0).sum()) * 100:.4f}% of hits, hit/miss "
+          f"agreement {np.mean((r32['face'] >= 0) == (r64['face'] >= 0)) * 100:.4f}%, depth "
+          f"max rel diff {rel32.max():.2e} (median {np.median(rel32):.2e})")
+
+
+if __name__ == "__main__":
+    main()
