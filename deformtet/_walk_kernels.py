@@ -215,14 +215,21 @@ def _pick(k, x, y, z):
 
 
 @nb.njit(**_JIT)
-def _proj(ax, ay, az, sx, sy, exact32):
-    """Projected 2D position of a vertex already translated to the origin (a = v - o, permuted)."""
-    X = ax - sx * az
-    Y = ay - sy * az
+def _proj(px, py, pz, okx, oky, okz, sx, sy, exact32):
+    """Projected 2D position of vertex p (coordinates permuted to kx, ky, kz) for the ray.
+
+    float64: ``X = (p_x - o_x) - s_x (p_z - o_z)``.  float32 (exact32): the same in float32
+    arithmetic on the float32 vertex, with the ray origin and shear rounded to float32 (a
+    deterministic function of vertex and ray, as consistency requires), so X and Y are float32
+    numbers whose float64 products are exact.
+    """
     if exact32:
-        X = np.float64(np.float32(X))
-        Y = np.float64(np.float32(Y))
-    return X, Y
+        az = np.float32(pz) - np.float32(okz)
+        X = (np.float32(px) - np.float32(okx)) - np.float32(sx) * az
+        Y = (np.float32(py) - np.float32(oky)) - np.float32(sy) * az
+        return np.float64(X), np.float64(Y)
+    az = pz - okz
+    return (px - okx) - sx * az, (py - oky) - sy * az
 
 
 @nb.njit(**_JIT)
@@ -284,10 +291,14 @@ def _tet_pierced(R, pts, t, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32):
     i1 = np.int64(R[t, 1])
     i2 = np.int64(R[t, 2])
     i3 = np.int64(R[t, 3])
-    X0, Y0 = _proj(pts[i0, kx] - okx, pts[i0, ky] - oky, pts[i0, kz] - okz, sx, sy, exact32)
-    X1, Y1 = _proj(pts[i1, kx] - okx, pts[i1, ky] - oky, pts[i1, kz] - okz, sx, sy, exact32)
-    X2, Y2 = _proj(pts[i2, kx] - okx, pts[i2, ky] - oky, pts[i2, kz] - okz, sx, sy, exact32)
-    X3, Y3 = _proj(pts[i3, kx] - okx, pts[i3, ky] - oky, pts[i3, kz] - okz, sx, sy, exact32)
+    X0, Y0 = _proj(pts[i0, kx], pts[i0, ky], pts[i0, kz], okx, oky, okz, sx, sy,
+                   exact32)
+    X1, Y1 = _proj(pts[i1, kx], pts[i1, ky], pts[i1, kz], okx, oky, okz, sx, sy,
+                   exact32)
+    X2, Y2 = _proj(pts[i2, kx], pts[i2, ky], pts[i2, kz], okx, oky, okz, sx, sy,
+                   exact32)
+    X3, Y3 = _proj(pts[i3, kx], pts[i3, ky], pts[i3, kz], okx, oky, okz, sx, sy,
+                   exact32)
     ex, en = _pierced(i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, i3, X3, Y3, exact32)
     ts = np.empty(2)
     for q in range(2):
@@ -415,11 +426,11 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
     i1 = np.uint64(R[rb + np.uint64(_FVA[uf, 1])])
     i2 = np.uint64(R[rb + np.uint64(_FVA[uf, 2])])
     b = i0 * _U3
-    X0, Y0 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+    X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
     b = i1 * _U3
-    X1, Y1 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+    X1, Y1 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
     b = i2 * _U3
-    X2, Y2 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+    X2, Y2 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
     code = np.int64(R[rb + _U4 + uf])
     steps = 1
     status = ST_MISS
@@ -445,7 +456,7 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
                 xi, xX, xY, yi, yX, yY, zi, zX, zY = i1, X1, Y1, i0, X0, Y0, i2, X2, Y2
             ai = np.uint64(R[rb + k])
             b = ai * _U3
-            aX, aY = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy,
+            aX, aY = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy,
                            exact32)
             # the entry face is pierced with sign -1 in ut's outward order, so the exit face is
             # (v, u, apex) for the entry edge (u, v) with sigma(apex, u) = -1 and
@@ -522,13 +533,13 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         j2 = np.uint64(R[rb + _U2])
         j3 = np.uint64(R[rb + _U3])
         b = j0 * _U3
-        X0, Y0 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
         b = j1 * _U3
-        X1, Y1 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        X1, Y1 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
         b = j2 * _U3
-        X2, Y2 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        X2, Y2 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
         b = j3 * _U3
-        X3, Y3 = _proj(P[b + ukx] - okx, P[b + uky] - oky, P[b + ukz] - okz, sx, sy, exact32)
+        X3, Y3 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
         ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
         f = -1
         t = t0
