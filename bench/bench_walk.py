@@ -4,13 +4,15 @@
 
 Builds (or loads from the build cache) a constrained quality tetrahedralization of
 armadillo.off whose domain also contains the eye, frames the model with a pinhole camera, warms
-every kernel up, then times the walk's primary-ray trace (rays in render()'s 16x16 tile order) (float64 and float32) and Embree's trace
-of the same rays, with 1 thread and with all threads.  Reported per configuration: tets visited
-per ray (all rays, and rays that hit), ns per tet step per core (median trace time x threads /
-tet steps; also from the fastest repeat, the figure least disturbed by other processes on a
-shared machine), rays per second and the walk / Embree trace-time ratio (medians).  The load
-average is printed before and after: on a loaded machine every figure is pessimistic.  Also checks the full image against Embree (hit/miss
-agreement, float64 depth on the faces both report) and reports what float32 costs in depth.
+every kernel up, then times the walk's primary-ray trace (float64 and float32; rays in
+render()'s 16x16 tile order) and Embree's trace of the same rays in the same order, with 1 thread
+and with all threads.  Reported per configuration: tets visited per ray (all rays, and rays that
+hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
+repeat, the figure least disturbed by other processes on a shared machine), rays per second and
+the walk / Embree trace-time ratio (medians).  The load average is printed before and after: on
+a loaded machine every figure is pessimistic.  Also checks the full image against Embree
+(hit/miss agreement, float64 depth on the faces both report) and reports what float32 costs in
+depth.
 """
 from __future__ import annotations
 

@@ -82,7 +82,8 @@ class _Topology:
         m = len(tets)
         n = len(mesh.points)
         if m >= 2**29:
-            raise ValueError(f"{m} tets is more than the walk layout holds (2**29); split the scene")
+            raise ValueError(f"{m} tets is more than the walk layout holds (2**29); "
+                             "split the scene")
         pts = np.asarray(mesh.points, dtype=np.float64)
         if reorder:
             v_n2o = _morton_order(pts)
@@ -120,13 +121,17 @@ class _Topology:
 
 
 def _topology(mesh) -> _Topology:
-    key = mesh.tets
-    entry = _TOPOLOGY_CACHE.get(id(key))
-    if entry is not None and entry[0]() is key and entry[1].n_points == len(mesh.points):
-        return entry[1]
+    """The cached layout of mesh's topology (built on first use, shared by with_points frames)."""
+    arrays = (mesh.tets, mesh.neighbors, mesh.constrained, mesh.tri_of_face)
+    key = id(mesh.tets)
+    entry = _TOPOLOGY_CACHE.get(key)
+    if entry is not None:
+        refs, topo = entry
+        if all(r() is a for r, a in zip(refs, arrays)) and topo.n_points == len(mesh.points):
+            return topo
     topo = _Topology(mesh)
-    k = id(key)
-    _TOPOLOGY_CACHE[k] = (weakref.ref(key, lambda _r, k=k: _TOPOLOGY_CACHE.pop(k, None)), topo)
+    drop = lambda _r, k=key: _TOPOLOGY_CACHE.pop(k, None)  # noqa: E731
+    _TOPOLOGY_CACHE[key] = (tuple(weakref.ref(a, drop) for a in arrays), topo)
     return topo
 
 
@@ -270,8 +275,9 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
     searched = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins, dirs,
-                              start, start_face, ignore_tri, t_max, int(step_cap), out_t, out_face, out_steps,
-                              out_status, out_tet, out_lface, out_bary, out_vid)
+                              start, start_face, ignore_tri, t_max, int(step_cap), out_t,
+                              out_face, out_steps, out_status, out_tet, out_lface, out_bary,
+                              out_vid)
     sec = time.perf_counter() - t0
     return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
                 lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched), seconds=sec)

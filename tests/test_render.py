@@ -202,3 +202,15 @@ def test_cost_colour_scale():
     np.testing.assert_array_equal(img[-1, -1], lut_hi)
     with pytest.raises(ValueError, match="vmax"):
         cost_to_rgb([1, 2], vmax=0)
+
+
+def test_tile_order_is_a_permutation_of_tiles():
+    from deformtet.render import tile_order
+
+    order = tile_order(5, 7, tile=2)
+    np.testing.assert_array_equal(np.sort(order), np.arange(35))
+    i, j = np.divmod(order, 7)
+    # the first tile is the top-left 2 x 2 block, row by row; partial tiles at the borders
+    np.testing.assert_array_equal(order[:4], [0, 1, 7, 8])
+    tiles = (i // 2) * 4 + j // 2
+    assert (np.diff(tiles) >= 0).all()

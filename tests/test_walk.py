@@ -165,7 +165,8 @@ def test_exact_sign_resolves_cancellation():
     a = 1.0 + 2.0**-30
     b = 1.0 - 2.0**-30
     c = 1.0 + 2.0**-29
-    for ax, ay, bx, by in [(a, 1.0, 1.0, b), (c, a, b, 1.0), (a, b, a, b), (1e-200, 1e-200, 3.0, 3.0)]:
+    cases = [(a, 1.0, 1.0, b), (c, a, b, 1.0), (a, b, a, b), (1e-200, 1e-200, 3.0, 3.0)]
+    for ax, ay, bx, by in cases:
         exact = Fraction(ax) * Fraction(by) - Fraction(ay) * Fraction(bx)
         s = K._exact_sign2(ax, ay, bx, by)
         assert s == (exact > 0) - (exact < 0)
