@@ -318,6 +318,12 @@ class TetMesh:
 
         return trimesh.Trimesh(self.points, self.surface_faces, process=False, validate=False)
 
+    def intersect(self, origins, directions, **kwargs):
+        """Trace rays by the tet walk: ``(t, face, steps)``; see :func:`deformtet.trace.intersect`."""
+        from .trace import intersect
+
+        return intersect(self, origins, directions, **kwargs)
+
     def volumes(self, points: np.ndarray | None = None) -> np.ndarray:
         """Signed volume of every tet at ``points`` (default: current), (m,) float64."""
         return signed_volumes(self.points if points is None else points, self.tets)
