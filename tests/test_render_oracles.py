@@ -38,9 +38,9 @@ def test_camera_rays_are_unit_and_row_major():
     assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
     # row 0 is the top (y > 0), column 0 the left (x < 0)
     assert d[0, 1] > 0 and d[0, 0] < 0 and d[-1, 1] < 0 and d[-1, 0] > 0
-    with pytest.raises(dt.InputError):
+    with pytest.raises(ValueError):
         Camera((0, 0, 0), (0, 0, 0))
-    with pytest.raises(dt.InputError):
+    with pytest.raises(ValueError):
         Camera((0, 0, 0), (0, 1, 0), up=(0, 1, 0))
 
 
