@@ -54,7 +54,7 @@ def test_auto_takes_exact_path_on_clean_input(tmp_path):
 
 
 def test_self_intersecting_bull(tmp_path):
-    m = dt.tetrahedralize("bull.off", cache_dir=tmp_path, **FAST)
+    m = dt.tetrahedralize("bull.off", cache_dir=tmp_path)  # default options
     assert m.stats["backend"] == "ftetwild"
     # labels follow the input's winding number, which a self-intersecting surface makes 2 in
     # places; compare with the same rule, allowing the thin overlap regions to differ
@@ -63,7 +63,7 @@ def test_self_intersecting_bull(tmp_path):
 
 
 def test_open_elephant_with_holes(tmp_path):
-    m = dt.tetrahedralize("elephant-with-holes.off", cache_dir=tmp_path, **FAST)
+    m = dt.tetrahedralize("elephant-with-holes.off", cache_dir=tmp_path)  # default options
     assert m.stats["backend"] == "ftetwild"
     assert "open" in m.stats["backend_reason"]
     check_orientation(m)
