@@ -130,7 +130,7 @@ def test_non_manifold_and_overlapping_objects(tmp_path):
     assert set(np.unique(m.labels)) >= {0, 1, 2, 3}
 
 
-@pytest.mark.parametrize("name", ["knot.off", "fandisk.off"])
+@pytest.mark.parametrize("name", ["knot.off", "fandisk.off", "armadillo.off"])
 def test_default_build_of_other_shipped_meshes(name, tmp_path):
     m = dt.tetrahedralize(name, cache_dir=tmp_path)
     s = load_surface(name)
