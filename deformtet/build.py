@@ -58,7 +58,11 @@ FTETWILD_DEFAULTS = {
     "stop_energy": 10.0,
     "coarsen": False,
     "simplify": True,
+    "max_triangles": 12_000,
 }
+
+#: Surfaces smaller than this are never decimated (boxes, stadiums, low-polygon props).
+DECIMATE_MIN_TRIANGLES = 1_000
 
 BACKENDS = ("auto", "tetgen", "ftetwild")
 
@@ -387,7 +391,66 @@ def ftetwild_kwargs(surfaces, domain, options) -> dict:
     return kw
 
 
+def decimate_surfaces(surfaces: list[Surface], max_triangles) -> tuple:
+    """Quadric pre-decimation of the input for fTetWild (``max_triangles``; None = off).
+
+    fTetWild's cost grows with the number of input surface vertices (envelope-checked
+    collapses and smoothing; docs/build_options.md): on two cores the 52k-triangle Armadillo
+    did not finish in 15 minutes, while its 10k-triangle decimation builds in under 2. When
+    the surfaces hold more than ``max_triangles`` triangles in total, every surface larger
+    than ``DECIMATE_MIN_TRIANGLES`` is reduced by the same factor with quadric error metrics
+    (Garland and Heckbert, SIGGRAPH 1997; the fast-simplification package, through
+    ``trimesh.Trimesh.simplify_quadric_decimation``). fTetWild's envelope then bounds the
+    distance to the *decimated* surface; the error against the original input is measured
+    and reported in ``stats["surface_error"]``.
+
+    Returns
+    -------
+    (list of Surface, dict)
+        The surfaces to mesh and what was done (``{}`` when nothing was decimated).
+    """
+    if max_triangles is None:
+        return surfaces, {}
+    max_triangles = int(max_triangles)
+    if max_triangles < 100:
+        raise ValueError(f"max_triangles={max_triangles} is too small to keep a shape; use "
+                         "at least 100, or None to mesh the input as it is")
+    total = sum(len(s.faces) for s in surfaces)
+    if total <= max_triangles:
+        return surfaces, {}
+    import trimesh
+
+    ratio = max_triangles / total
+    out, before, after = [], [], []
+    for s in surfaces:
+        if len(s.faces) <= DECIMATE_MIN_TRIANGLES:
+            out.append(s)
+            continue
+        target = max(DECIMATE_MIN_TRIANGLES, int(round(len(s.faces) * ratio)))
+        try:
+            d = trimesh.Trimesh(s.vertices, s.faces, process=False).simplify_quadric_decimation(
+                face_count=target)
+        except ImportError as exc:  # pragma: no cover - fast-simplification is a core dependency
+            raise BackendError("decimating the input needs the fast-simplification package "
+                               "(pip install fast-simplification), or pass max_triangles=None "
+                               f"to mesh the full input ({exc})") from exc
+        v = np.asarray(d.vertices, dtype=np.float64)
+        f = np.asarray(d.faces, dtype=np.int64)
+        # drop faces the collapse made degenerate (repeated vertex)
+        f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+        if len(f) < 4:
+            raise BackendError(f"decimating surface {s.name!r} to {target} triangles left "
+                               f"{len(f)}; raise max_triangles")
+        out.append(Surface(v, f, s.name, s.closed))
+        before.append(len(s.faces))
+        after.append(len(f))
+    return out, {"decimated_from": int(sum(before)), "decimated_to": int(sum(after))}
+
+
 def _build_ftetwild(surfaces, domain, options, isolate, progress):
+    original = surfaces
+    max_tri = {**FTETWILD_DEFAULTS, **options}.get("max_triangles")
+    surfaces, decimation = decimate_surfaces(surfaces, max_tri)
     verts, faces, _ids, _ = _plc(surfaces, domain)
     kw = ftetwild_kwargs(surfaces, domain, options)
     out = _run("ftetwild", verts, faces, kw, isolate, progress, "ftetwild build")
@@ -405,8 +468,12 @@ def _build_ftetwild(surfaces, domain, options, isolate, progress):
     relabelled = np.sort(inv[relabelled])
     from .metrics import surface_error
 
-    err = surface_error(mesh, surfaces)
-    return mesh, {"pytetwild_kwargs": kw, "surface_error": err,
+    err = surface_error(mesh, original)
+    if decimation:
+        # the envelope bounds the distance to what fTetWild meshed; this is the part of the
+        # error against the original that the decimation adds
+        decimation["surface_error_to_decimated"] = surface_error(mesh, surfaces)
+    return mesh, {"pytetwild_kwargs": kw, "surface_error": err, **decimation,
                   "n_relabelled_for_manifold": int(len(relabelled)),
                   "relabelled_for_manifold": relabelled[:10000].tolist()}
 
@@ -486,7 +553,8 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
         tetgen: ``minratio``, ``mindihedral``, ``switches``. ftetwild: ``epsilon`` (envelope,
         relative to the surfaces' bbox diagonal), ``edge_length`` (target, relative likewise),
         ``optimize``, ``num_opt_iter``, ``stop_energy``, ``coarsen``, ``simplify``,
-        ``num_threads``. auto: ``repair`` (default True). Any backend: ``timeout`` (seconds per
+        ``num_threads``, ``max_triangles`` (quadric pre-decimation of larger inputs, default
+        12,000; None = off; see :func:`decimate_surfaces`). auto: ``repair`` (default True). Any backend: ``timeout`` (seconds per
         mesher run; a run past it is killed and reported as a BackendError).
 
     Returns

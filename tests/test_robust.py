@@ -151,3 +151,33 @@ def test_non_manifold_edge_goes_to_the_robust_path(tmp_path):
     check_orientation(m)
     check_neighbors(m)
     assert (m.labels > 0).any()
+
+
+def test_ftetwild_pre_decimation(tmp_path):
+    """An input above max_triangles is quadric-decimated before fTetWild, and the error
+    against the ORIGINAL input is measured and stays near the envelope."""
+    sph = trimesh.creation.icosphere(subdivisions=4)  # 5120 triangles
+    m = dt.tetrahedralize(sph, backend="ftetwild", cache_dir=tmp_path, max_triangles=1500,
+                          **FAST)
+    assert m.stats["decimated_from"] == 5120
+    assert 1000 <= m.stats["decimated_to"] <= 1600
+    check_orientation(m)
+    check_neighbors(m)
+    check_closed_manifold(m.surface_faces)
+    # independent: distance of every constrained-surface vertex to the original sphere
+    r = np.linalg.norm(m.points[np.unique(m.surface_faces)], axis=1)
+    diag = float(np.linalg.norm(np.ptp(sph.vertices, axis=0)))
+    assert np.abs(r - 1.0).max() < 3 * FAST["epsilon"] * diag
+    err = m.stats["surface_error"]["hausdorff_rel"]
+    assert err >= m.stats["surface_error_to_decimated"]["hausdorff_rel"] * 0.5
+    assert err < 3 * FAST["epsilon"]
+
+
+def test_decimation_bad_budget():
+    from deformtet.build import decimate_surfaces
+
+    s = load_surface(trimesh.creation.icosphere(subdivisions=3))
+    with pytest.raises(ValueError, match="max_triangles"):
+        decimate_surfaces([s], 10)
+    same, info = decimate_surfaces([s], None)
+    assert same[0] is s and info == {}
