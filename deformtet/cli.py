@@ -101,6 +101,43 @@ def _cmd_check(args) -> int:
     return 0 if all_ok else 1
 
 
+def _bench_scripts() -> dict:
+    """bench/bench_<name>.py scripts of a source checkout (absent in a wheel install)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "bench"
+    return {p.stem[len("bench_"):]: p for p in sorted(root.glob("bench_*.py"))
+            if p.stem != "bench_tradeoff"}
+
+
+def _cmd_bench(args) -> int:
+    if args.name == "tradeoff":
+        from .study.report import PARTS, run_study
+
+        level = "tiny" if args.tiny else "quick" if args.quick else "full"
+        out = args.out or f"out/tradeoff-{level}"
+        cmd = "deformtet bench tradeoff" + {"tiny": " --tiny", "quick": " --quick",
+                                             "full": ""}[level]
+        if args.out:
+            cmd += f" --out {args.out}"
+        if args.parts:
+            cmd += " --parts " + " ".join(args.parts)
+        res = run_study(level, out, parts=args.parts or PARTS, command=cmd)
+        print(f"report: {res['report']} ({res['total_seconds'] / 60:.1f} min)")
+        return 0
+    scripts = _bench_scripts()
+    if args.name not in scripts:
+        raise SystemExit(f"error: unknown benchmark {args.name!r}; available: tradeoff"
+                         + "".join(f", {k}" for k in scripts)
+                         + ("" if scripts else " (the bench/ scripts come with a source "
+                                               "checkout of deformtet)"))
+    import runpy
+
+    sys.argv = [str(scripts[args.name]), *args.rest]
+    runpy.run_path(str(scripts[args.name]), run_name="__main__")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="deformtet", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -136,13 +173,30 @@ def main(argv=None) -> int:
     v.add_argument("--color", default="labels", choices=["labels", "quality", "volume_ratio"])
     v.add_argument("--screenshot", help="render off-screen to this PNG (no display needed)")
     v.set_defaults(func=_cmd_view)
+    bn = sub.add_parser("bench", help="benchmarks: 'tradeoff' (the speed-accuracy study) or "
+                                      "a bench/ script by name (build, walk, baselines, ...)")
+    bn.add_argument("name", help="tradeoff, or the name of a bench/bench_<name>.py script")
+    bn.add_argument("--quick", action="store_true", help="tradeoff: under 10 min on 2 cores")
+    bn.add_argument("--tiny", action="store_true", help="tradeoff: seconds (a smoke test)")
+    bn.add_argument("--out", help="tradeoff: output folder (default out/tradeoff-<level>)")
+    bn.add_argument("--parts", nargs="+", help="tradeoff: only these parts "
+                                               "(extremes integration tetra local)")
+    bn.set_defaults(func=_cmd_bench)
     c = sub.add_parser("check", help="check scene scripts (valid frames, walk = kd-tree, "
                                      "reversibility); exit 0 only when all pass")
     c.add_argument("scripts", nargs="+")
     c.add_argument("--frames", type=int)
     c.add_argument("--size", type=int)
     c.set_defaults(func=_cmd_check)
-    args = parser.parse_args(argv)
+    raw = list(sys.argv[1:] if argv is None else argv)
+    if len(raw) >= 2 and raw[0] == "bench" and raw[1] not in ("tradeoff",) and \
+            not raw[1].startswith("-"):
+        # a bench/ script: everything after its name is its own arguments
+        args = parser.parse_args(raw[:2])
+        args.rest = raw[2:]
+    else:
+        args = parser.parse_args(raw)
+        args.rest = []
     from .surfaces import InputError
 
     try:
