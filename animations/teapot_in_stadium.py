@@ -9,6 +9,11 @@ without it: traversal cost depends on local, not global, geometric complexity.
 
 ``model_scale`` (env DEFORMTET_MODEL_SCALE) sets the model's size for the two-size study.
 
+The floor slab and the ring of :func:`stadium` overlap (the ring stands on the slab's top face),
+which TetGen refuses as a self-intersection; :func:`stadium_solid` is the same floor and stands
+merged into one closed surface, and :func:`surfaces` the input the local-complexity study
+(``deformtet.study.local``) tetrahedralizes with TetGen.
+
     python animations/teapot_in_stadium.py [--frames N] [--size W] [--out DIR]
 """
 import os
@@ -31,8 +36,106 @@ def stadium(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sections=
     return [slab, ring]
 
 
+def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sections=24):
+    """The floor slab and ring of stands of :func:`stadium` as ONE closed surface (their union).
+
+    The ring's footprint is cut out of the slab's top face, so no two faces overlap and TetGen
+    accepts the surface. The vertices are those of :func:`stadium` (ring vertices at multiples of
+    ``360 / sections`` degrees) plus one at the floor's centre; ``sections`` must be a multiple
+    of 8 so that the slab's corners lie on the diagonals through ring vertices.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Closed, consistently oriented (outward normals).
+    """
+    if sections % 8 or sections < 8:
+        raise ValueError(f"sections must be a positive multiple of 8, got {sections}")
+    half = 1.3 * radius
+    r_out = radius + ring_width
+    if r_out >= half:
+        raise ValueError(f"the ring (outer radius {r_out}) must fit in the slab (half width "
+                         f"{half})")
+    y_top, y_bot, y_ring = -1.0, -1.0 - floor, ring_height - 1.0
+    ang = 2.0 * np.pi * np.arange(sections) / sections
+    circ = np.stack([np.cos(ang), np.zeros(sections), np.sin(ang)], axis=1)
+
+    def ring(r, y):
+        return circ * r + np.array([0.0, y, 0.0])
+
+    corners = np.array([[half, 0, half], [-half, 0, half], [-half, 0, -half], [half, 0, -half]])
+    blocks = [ring(radius, y_top), ring(radius, y_ring), ring(r_out, y_top), ring(r_out, y_ring),
+              corners + [0, y_top, 0], corners + [0, y_bot, 0], np.array([[0.0, y_top, 0.0]])]
+    first = np.cumsum([0] + [len(b) for b in blocks])
+
+    def index(block):
+        return lambda k: int(first[block] + k)
+
+    I0, I1, O0, O1, ST, SB, C = (index(b) for b in range(7))
+    n = sections
+    faces = []
+
+    def quad(a, b, c, d):
+        faces.extend([(a, b, c), (a, c, d)])
+
+    for k in range(n):
+        j = (k + 1) % n
+        faces.append((C(0), I0(j), I0(k)))                # floor inside the ring
+        quad(I0(k), I0(j), I1(j), I1(k))                  # inner wall
+        quad(I1(k), I1(j), O1(j), O1(k))                  # top of the stands
+        quad(O0(j), O0(k), O1(k), O1(j))                  # outer wall
+    q = n // 4                                            # ring vertices per slab side
+    for c in range(4):                                    # floor between the ring and the edge
+        a = n // 8 + c * q                                # ring vertex on corner c's diagonal
+        c1 = (c + 1) % 4
+        for i in range(q // 2):
+            faces.append((ST(c), O0((a + i) % n), O0((a + i + 1) % n)))
+        for i in range(q // 2, q):
+            faces.append((ST(c1), O0((a + i) % n), O0((a + i + 1) % n)))
+        faces.append((ST(c), O0((a + q // 2) % n), ST(c1)))
+        quad(ST(c), ST(c1), SB(c1), SB(c))                # slab side
+    quad(SB(0), SB(1), SB(2), SB(3))                      # slab bottom
+    mesh = trimesh.Trimesh(np.concatenate(blocks), np.asarray(faces), process=False)
+    trimesh.repair.fix_normals(mesh)
+    if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
+        raise RuntimeError("stadium_solid built an invalid surface")
+    return mesh
+
+
 def model(scale=1.0):
-    m = trimesh.load(dt.data_path("armadillo.off"), process=False)
+    return _place(trimesh.load(dt.data_path("armadillo.off"), process=False), scale)
+
+
+def camera(scale=1.0):
+    """(eye, target) of the scene: the model and much of the stadium behind it in view."""
+    return (0.0, 4.0 * scale, 9.0 * scale), (0.0, scale, 0.0)
+
+
+def surfaces(model_scale=1.0, with_model=True, model_mesh=None):
+    """The study's input: the model (optional) and :func:`stadium_solid`.
+
+    Parameters
+    ----------
+    model_scale : float
+        Model size (its largest extent is ``2 * model_scale``), standing on the floor.
+    with_model : bool
+        False gives the stadium alone (the same triangles as with the model, minus the model).
+    model_mesh : trimesh.Trimesh, optional
+        Another model instead of the Armadillo, placed likewise.
+
+    Returns
+    -------
+    list of trimesh.Trimesh
+    """
+    out = [stadium_solid()]
+    if with_model:
+        m = model(model_scale) if model_mesh is None else _place(model_mesh.copy(), model_scale)
+        out.insert(0, m)
+    return out
+
+
+def _place(m, scale):
+    """Centre m, scale its largest extent to 2 * scale, stand it 1e-3 above the floor."""
     m.apply_translation(-m.bounds.mean(axis=0))
     m.apply_scale(2.0 * scale / m.extents.max())
     m.apply_translation((0.0, m.extents[1] / 2 - 1.0 + 1e-3, 0.0))
@@ -48,7 +151,7 @@ def scene(model_scale=None, with_model=True) -> dt.Scene:
         name="teapot_in_stadium" if with_model else "stadium_only",
         surfaces=surfaces,
         field=twist.modulated(fields.TimeReversal(period=1.0)),
-        camera=((0.0, 4.0 * scale, 9.0 * scale), (0.0, scale, 0.0)),
+        camera=camera(scale),
         light=(20.0, 40.0, 30.0),
         frames=24, t0=0.0, t1=1.0,
         width=384, height=384, fov_deg=50.0,
