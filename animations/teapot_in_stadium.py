@@ -3,7 +3,8 @@ environment.
 
 A detailed model (the 52k-triangle Armadillo, scaled to a 2-unit box) stands at the centre of a
 stadium 100 units across built from a few hundred large triangles: a floor slab and a ring of
-stands (a 24-sided annulus). Only the model deforms (a compact twist); the stadium stays fixed.
+stands (a 24-sided annulus), merged into one closed solid so that TetGen meshes the scene
+exactly. Only the model deforms (a compact twist); the stadium stays fixed.
 With a quality tetrahedralization, rays that pass far from the model should cost as few tets as
 without it: traversal cost depends on local, not global, geometric complexity.
 
@@ -144,12 +145,15 @@ def _place(m, scale):
 
 def scene(model_scale=None, with_model=True) -> dt.Scene:
     scale = float(model_scale or os.environ.get("DEFORMTET_MODEL_SCALE", 1.0))
-    surfaces = ([model(scale)] if with_model else []) + stadium()
+    # the stadium as one closed solid: TetGen refuses the slab-plus-ring version (the stands'
+    # base overlaps the slab's top face), and fTetWild's envelope, relative to the whole
+    # scene's diagonal, would smooth the model away
+    surfs = surfaces(scale, with_model)
     twist = fields.Twist(axis=(0, 1, 0), center=(0.0, scale, 0.0), radius=1.6 * scale,
                          inner_radius=1.1 * scale, strength=1.0)
     return dt.Scene(
         name="teapot_in_stadium" if with_model else "stadium_only",
-        surfaces=surfaces,
+        surfaces=surfs,
         field=twist.modulated(fields.TimeReversal(period=1.0)),
         camera=camera(scale),
         light=(20.0, 40.0, 30.0),
