@@ -587,7 +587,7 @@ def _split_rows(case: _Case, cfg, progress):
             e = _pos_err(run["end"], ref, case.diag)
             secs = run["secs"][1:] or run["secs"]
             rows.append(row(
-                method, n, step=(times[-1] - times[0]) / nf / n, courant=run["courant"],
+                method, n, step=float(times[-1] - times[0]) / nf / n, courant=run["courant"],
                 evals_per_vertex_per_frame=_EVALS_PER_STEP[method] * n,
                 seconds_per_frame=float(np.median(secs)), err_max=e[0], err_rms=e[1],
                 reversibility=_pos_err(back["end"], p0, case.diag)[0],
