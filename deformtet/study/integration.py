@@ -237,7 +237,7 @@ def _abc_case(base: _Case, strength: float, n_frames: int = 10, t_end: float = 2
                  base.sample, base.mesh, fd_length=radius / math.pi)
 
 
-# ================================================================================== helpers
+# ================================================================================== utilities
 def _advect(field, pts, a, b, setting, method="rk4"):
     kind, val = setting
     if kind == "n":
