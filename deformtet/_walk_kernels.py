@@ -676,3 +676,53 @@ def _contains_all(R, pts, qx, qy, qz, out):
                 ok = False
                 break
         out[t] = ok
+
+
+# ----------------------------------------------------------------------------- float32 check
+@nb.njit(**_JIT)
+def _orient_codes_f32(R2, P32, codes):
+    """codes[t] = filtered orientation code of tet t over the float32 vertices P32.
+
+    The float32 coordinates are exact float64 numbers, so this is the orientation of the mesh the
+    float32 walk actually walks: +1 / -1 certified, 2 exactly zero, 0 undecided by the filter
+    (``predicates._orient_filter_one``).  Returns the number of tets not certified positive.
+    Flat arrays with unsigned indices, as in the walk; serial: one pass over the layout costs
+    about 4 ms for 300,000 tets, and a parallel loop only paid off on an idle machine.
+    """
+    R = R2.ravel()
+    P = P32.ravel()
+    m = R2.shape[0]
+    n_bad = 0
+    for t in range(m):
+        rb = np.uint64(t) * _U8
+        a = np.uint64(R[rb]) * _U3
+        b = np.uint64(R[rb + _U1]) * _U3
+        c = np.uint64(R[rb + _U2]) * _U3
+        d = np.uint64(R[rb + _U3]) * _U3
+        _, s = _orient_filter_one(
+            np.float64(P[a]), np.float64(P[a + _U1]), np.float64(P[a + _U2]),
+            np.float64(P[b]), np.float64(P[b + _U1]), np.float64(P[b + _U2]),
+            np.float64(P[c]), np.float64(P[c + _U1]), np.float64(P[c + _U2]),
+            np.float64(P[d]), np.float64(P[d + _U1]), np.float64(P[d + _U2]))
+        codes[t] = s
+        if s != 1:
+            n_bad += 1
+    return n_bad
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _bounds_absmax(P):
+    """(min corner, max corner, max |coordinate|) of an (n, 3) point array, one pass."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(P.shape[0]):
+        for k in range(3):
+            x = np.float64(P[i, k])
+            if x < lo[k]:
+                lo[k] = x
+            if x > hi[k]:
+                hi[k] = x
+    amax = 0.0
+    for k in range(3):
+        amax = max(amax, abs(lo[k]), abs(hi[k]))
+    return lo, hi, amax

@@ -122,10 +122,17 @@ class RenderResult:
         The hit point faces the light but a shadow ray found an occluder (None without
         shadows).
     timings : dict
-        Seconds of ``locate``, ``primary``, ``shadow`` and ``shade``.
+        Seconds of ``locate``, ``primary``, ``shadow``, ``shade`` and ``float32_check`` (with
+        float32: the per-frame check, including copying the points in walk order).
     counters : dict
-        ``primary_lost``, ``primary_step_cap_hits``, ``shadow_lost``, ``shadow_step_cap_hits``,
-        ``start_searches``, ``shadow_rays``, ``shadow_steps`` (total tets visited by shadow rays).
+        ``primary_lost``, ``primary_step_cap_hits``, ``shadow_lost``, ``shadow_step_cap_hits``
+        (after the float64 retry), ``start_searches``, ``shadow_rays``, ``shadow_steps`` (total
+        tets visited by shadow rays), ``float32_retried`` (float32 rays, primary and shadow,
+        that ended lost or at the step cap and were traced again in float64),
+        ``precision_used`` (``"float64"`` when float32 was asked for but the frame failed
+        :func:`deformtet.trace.check_float32`; ``"accelerator"`` with an accelerator),
+        ``precision_reason`` (why, or ''), ``origin_on_surface`` (primary rays continued past
+        a surface triangle through the eye).
     eye_tet : int or None
         Mesh tet containing the eye (walk only): pass it as ``start_tet`` next frame.
     """
@@ -244,7 +251,7 @@ def _call_accelerator(acc, origins, directions, t_max=None, stats=False):
 
 def render(mesh, camera, *, light=None, shadows=True, precision="float64", accelerator=None,
            cost_image=False, start_tet=None, step_cap=None,
-           cost_vmax=DEFAULT_COST_VMAX) -> RenderResult:
+           cost_vmax=DEFAULT_COST_VMAX, fallback=True) -> RenderResult:
     """Render one frame of ``mesh`` seen by ``camera``.
 
     Parameters
@@ -268,6 +275,13 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         Where locating the eye starts (e.g. last frame's ``eye_tet``).
     step_cap : int, optional
         Tets per ray before a ray is stopped and counted (default ``trace.DEFAULT_STEP_CAP``).
+    cost_vmax : float
+        Top of the cost colour scale.
+    fallback : {True, False, "rays"}
+        With float32: trace the frame in float64 when :func:`deformtet.trace.check_float32`
+        fails (``counters["precision_used"]``), and trace rays that end lost or at the step cap
+        again in float64 from their start (``counters["float32_retried"]``).  ``"rays"`` only
+        retries rays; False gives the raw float32 walk (both for measurements).
 
     Returns
     -------
@@ -280,34 +294,44 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     """
     t_start = time.perf_counter()
     precision = _trace._check_precision(precision)
+    fallback = _trace._check_fallback(fallback)
     light = _as_light(light, camera)
     h, w = camera.shape
     origins, dirs = camera.rays()
     n = len(dirs)
-    timings = {"locate": 0.0, "primary": 0.0, "shadow": 0.0, "shade": 0.0}
+    timings = {"locate": 0.0, "primary": 0.0, "shadow": 0.0, "shade": 0.0,
+               "float32_check": 0.0}
     counters = {"primary_lost": 0, "primary_step_cap_hits": 0, "shadow_lost": 0,
                 "shadow_step_cap_hits": 0, "start_searches": 0, "shadow_rays": 0,
-                "shadow_steps": 0}
+                "shadow_steps": 0, "float32_retried": 0,
+                "precision_used": precision if accelerator is None else "accelerator",
+                "precision_reason": "", "origin_on_surface": 0}
     eye_tet = None
     cap = _trace.DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
 
     if accelerator is None:
         topo = _trace._topology(mesh)
-        pts64 = topo.points(mesh, "float64")
-        pts = pts64 if precision == "float64" else topo.points(mesh, "float32")
+        t0 = time.perf_counter()
+        pts64, pts, used, reason = _trace._frame_points(topo, mesh, precision, fallback)
+        counters["precision_used"] = used
+        counters["precision_reason"] = reason
+        if precision == "float32":
+            timings["float32_check"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         _, eye_l = _trace._start_tets(topo, pts64, camera.eye[None, :], start_tet)
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
-        o = np.ascontiguousarray(origins)
         start = np.full(n, eye_l[0], dtype=np.int64)
         order = tile_order(h, w)
-        r = _trace._trace_prepared(topo, pts, precision, o, np.ascontiguousarray(dirs[order]),
-                                   start, np.full(n, np.inf), cap)
+        r, retried, passed = _trace._trace_rays_full(
+            topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(origins[order]),
+            np.ascontiguousarray(dirs[order]), start, np.full(n, np.inf), cap)
+        counters["float32_retried"] = retried
+        counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
         inv = np.empty(n, dtype=np.int64)
         inv[order] = np.arange(n)
-        for key in ("t", "face", "steps", "status", "tet", "lface", "bary", "vid"):
+        for key in _trace._RAY_KEYS:
             r[key] = r[key][inv]
         st = r["status"]
         counters["primary_lost"] = int((st == ST_LOST).sum())
@@ -348,9 +372,11 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                 b /= b.sum(axis=1, keepdims=True)
                 so = np.einsum("ij,ijk->ik", b, pts64[r["vid"][idx]])
                 sd, sdist = light_directions(so, light)
-                sr = _trace._trace_prepared(
-                    topo, pts, precision, so, sd, r["tet"][idx], sdist, cap,
-                    start_face=r["lface"][idx].astype(np.int8), ignore_tri=face[idx])
+                sr, sretried, _ = _trace._trace_rays_full(
+                    topo, pts64, pts, used, bool(fallback), so, sd, r["tet"][idx], sdist, cap,
+                    start_face=r["lface"][idx].astype(np.int8), ignore_tri=face[idx],
+                    pass_origin=False)
+                counters["float32_retried"] += sretried
                 timings["shadow"] = sr["seconds"]
                 sst = sr["status"]
                 counters["shadow_lost"] = int((sst == ST_LOST).sum())

@@ -9,6 +9,7 @@ Public functions
 ----------------
 locate(mesh, points, start=None)        tet containing each point (visibility walk)
 intersect(mesh, origins, directions)    (t, face, steps) for arbitrary rays, plus counters
+check_float32(mesh)                     whether the float32 walk may trace this frame
 TetWalk(mesh)                           the walk behind the accelerator interface
                                         ``intersect(origins, directions, t_max) -> (t, face)``
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import time
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,6 +28,13 @@ from . import _walk_kernels as _k
 DEFAULT_STEP_CAP = 100_000
 
 PRECISIONS = ("float64", "float32")
+
+#: The float32 walk traces a frame only when rounding the coordinates to float32 moves them by at
+#: most this fraction of the domain diagonal: ``2**-24 * max|p| <= F32_MAX_ROUNDING_REL * diag``,
+#: i.e. the domain lies within 16 diagonals of the coordinate origin.  Farther out (a unit scene
+#: at 1e6, where float32 numbers are 0.06 apart) float32 cannot hold the geometry, and the frame
+#: is traced in float64 (see ``docs/walk.md``, "float32 and its fallback").
+F32_MAX_ROUNDING_REL = 2.0**-20
 
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
 # the tets array, so they share the layout
@@ -220,26 +229,45 @@ class TraceResult(tuple):
     face : (n,) int64
         Index into ``mesh.surface().faces`` (``mesh.surface_faces``), -1 for a miss.
     steps : (n,) int32
-        Tets visited by each ray.
+        Tets visited by each ray (all attempts of a retried ray).
     lost : int
-        Rays for which no start tet pierced by the ray was found (reported as misses).
+        Rays for which no start tet pierced by the ray was found (reported as misses), after
+        the float64 retry.
     step_cap_hits : int
-        Rays stopped by the step cap (reported as misses).
+        Rays stopped by the step cap (reported as misses), after the float64 retry.
     start_searches : int
         Rays whose origin lies on the boundary of its located tet, so that a neighbourhood
         search picked the start tet (not a failure; a diagnostic).
     seconds : float
-        Wall time of the trace kernel.
+        Wall time of the trace kernel (all attempts).
+    status : (n,) int8
+        Final kernel status per ray (``_walk_kernels.ST_*``).
+    retried : int
+        float32 rays that ended lost or at the step cap and were traced again in float64 from
+        their start (0 for float64, or with ``fallback=False``).
+    precision_used : str
+        ``"float64"`` when float32 was asked for but the frame failed :func:`check_float32`
+        (then every ray was traced in float64), else the precision asked for.
+    precision_reason : str
+        Why the frame was traced in float64 ('' otherwise).
+    origin_on_surface : int
+        Rays whose origin lies exactly on the first surface triangle they reached (a hit at
+        t = 0); hits need t > 0, so they were continued past it.
     """
 
     def __new__(cls, t, face, steps, *, lost=0, step_cap_hits=0, start_searches=0, seconds=0.0,
-                status=None):
+                status=None, retried=0, precision_used="float64", precision_reason="",
+                origin_on_surface=0):
         self = super().__new__(cls, (t, face, steps))
         self.lost = int(lost)
         self.step_cap_hits = int(step_cap_hits)
         self.start_searches = int(start_searches)
         self.seconds = float(seconds)
         self.status = status
+        self.retried = int(retried)
+        self.precision_used = str(precision_used)
+        self.precision_reason = str(precision_reason)
+        self.origin_on_surface = int(origin_on_surface)
         return self
 
     t = property(lambda self: self[0])
@@ -283,6 +311,208 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                 lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched), seconds=sec)
 
 
+_RAY_KEYS = ("t", "face", "steps", "status", "tet", "lface", "bary", "vid")
+
+
+def _put(r, idx, sub):
+    """Write the results of a re-trace of rays idx into r (steps accumulate)."""
+    for key in _RAY_KEYS:
+        if key == "steps":
+            r[key][idx] += sub[key]
+        else:
+            r[key][idx] = sub[key]
+    r["searched"] += sub["searched"]
+    r["seconds"] += sub["seconds"]
+
+
+def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step_cap,
+                             max_rounds=8):
+    """Continue rays whose hit lies exactly at their origin, past that triangle.
+
+    A ray from an origin exactly on a constrained face starts in a tet on either side of it
+    (whichever the location walk returned); from the far side it leaves through that face at
+    t = 0.  Hits need t > 0 (as for every ray/triangle oracle), so such a ray is restarted in the
+    tet across the face, entering it through the face.  "Exactly" is decided by the exact
+    orientation of the origin and the hit triangle (in the walk's coordinates); rays lying in the
+    triangle's plane are left alone (their hit, if any, is at t > 0).  Returns the number of
+    continuations.
+    """
+    from .predicates import orient_tets
+
+    n_passed = 0
+    lo, hi, _ = _k._bounds_absmax(pts)
+    diag = float(np.linalg.norm(hi - lo))
+    for _ in range(max_rounds):
+        cand = np.flatnonzero((r["face"] >= 0) & (r["t"] <= 1e-3 * diag))
+        if len(cand) == 0:
+            break
+        tri = pts[r["vid"][cand]].astype(np.float64)  # (k, 3, 3)
+        k = len(cand)
+        p = np.concatenate([tri.reshape(-1, 3), origins[cand]])
+        tets = np.column_stack([3 * np.arange(k), 3 * np.arange(k) + 1, 3 * np.arange(k) + 2,
+                                3 * k + np.arange(k)])
+        signs, _, _ = orient_tets(p, tets)
+        nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        along = np.abs(np.einsum("ij,ij->i", nrm, dirs[cand])) <= 1e-12 * np.linalg.norm(nrm,
+                                                                                      axis=1)
+        sel = cand[(signs == 0) & ~along]
+        if len(sel) == 0:
+            break
+        n_passed += len(sel)
+        tet = r["tet"][sel]
+        nxt = topo.nbr[tet, r["lface"][sel]].astype(np.int64)
+        # a constrained face on the domain boundary: the ray leaves the domain at its origin
+        gone = sel[nxt < 0]
+        r["t"][gone] = np.inf
+        r["face"][gone] = -1
+        r["status"][gone] = _k.ST_MISS
+        go = nxt >= 0
+        sel, tet, nxt = sel[go], tet[go], nxt[go]
+        if len(sel) == 0:
+            break
+        back = np.argmax(topo.nbr[nxt] == tet[:, None], axis=1).astype(np.int8)
+        sub = _trace_prepared(topo, pts, precision, np.ascontiguousarray(origins[sel]),
+                              np.ascontiguousarray(dirs[sel]), nxt, t_max[sel], step_cap,
+                              start_face=back)
+        _put(r, sel, sub)
+    return n_passed
+
+
+def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start, t_max,
+                     step_cap, start_face=None, ignore_tri=None, pass_origin=True):
+    """Trace, continue past surfaces at the origin, retry float32 failures in float64.
+
+    Returns (result dict, rays retried in float64, continuations past a surface at the origin).
+    """
+    r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
+                        start_face=start_face, ignore_tri=ignore_tri)
+    passed = 0
+    if pass_origin:
+        passed = _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max,
+                                          step_cap)
+    retried = 0
+    if precision == "float32" and fallback:
+        idx = np.flatnonzero((r["status"] == _k.ST_LOST) | (r["status"] == _k.ST_CAP))
+        if len(idx):
+            sub, _, p2 = _trace_rays_full(
+                topo, pts64, pts64, "float64", False, np.ascontiguousarray(origins[idx]),
+                np.ascontiguousarray(dirs[idx]), start[idx], t_max[idx], step_cap,
+                None if start_face is None else start_face[idx],
+                None if ignore_tri is None else ignore_tri[idx], pass_origin)
+            _put(r, idx, sub)  # steps: the float32 attempt's are kept in the count
+            retried = len(idx)
+            passed += p2
+    return r, retried, passed
+
+
+# ----------------------------------------------------------------------------- float32 check
+@dataclass(frozen=True)
+class Float32Check:
+    """Whether the float32 walk may trace a frame (:func:`check_float32`).
+
+    Attributes
+    ----------
+    ok : bool
+        Both tests below pass.
+    reason : str
+        Why not ('' when ok): names the failed test and what was measured.
+    rounding_rel : float
+        ``2**-24 * max|p| / diag``: the largest rounding of a coordinate to float32 relative to
+        the domain diagonal (must be <= ``F32_MAX_ROUNDING_REL``).
+    n_nonpositive : int
+        Tets that are inverted or flat once their vertices are rounded to float32 (decided
+        exactly on the rounded coordinates; must be 0).
+    seconds : float
+        Wall time of the check.
+    """
+
+    ok: bool
+    reason: str
+    rounding_rel: float
+    n_nonpositive: int
+    seconds: float
+
+
+def _check_float32(topo, pts64, pts32) -> Float32Check:
+    from .predicates import SIGN_UNKNOWN, _resolve_unknown
+
+    t0 = time.perf_counter()
+    lo, hi, amax = _k._bounds_absmax(pts64)
+    diag = float(np.linalg.norm(hi - lo))
+    amax = float(amax)
+    rounding_rel = 2.0**-24 * amax / diag if diag > 0 else np.inf
+    codes = np.empty(topo.n_tets, np.int8)
+    n_bad = int(_k._orient_codes_f32(topo.rec, pts32, codes))
+    if n_bad:
+        unknown = np.flatnonzero(codes == SIGN_UNKNOWN)
+        if len(unknown):
+            _resolve_unknown(pts32.astype(np.float64), np.ascontiguousarray(topo.rec[:, :4]),
+                             codes, unknown)
+        n_bad = int((codes != 1).sum())
+    reasons = []
+    if not rounding_rel <= F32_MAX_ROUNDING_REL:
+        reasons.append(
+            f"coordinates up to {amax:.3g} round to float32 by up to {2.0**-24 * amax:.3g}, "
+            f"{rounding_rel:.3g} of the domain diagonal {diag:.3g} (the float32 walk needs "
+            f"<= {F32_MAX_ROUNDING_REL:.3g}: a domain within 16 diagonals of the origin)")
+    if n_bad:
+        from .predicates import orient_tets
+
+        bad = np.flatnonzero(codes != 1)
+        s64, _, _ = orient_tets(pts64, np.ascontiguousarray(topo.rec[bad, :4]))
+        n64 = int((s64 != 1).sum())
+        reasons.append(f"{n_bad} of {topo.n_tets} tets are inverted or flat once their "
+                       "vertices are rounded to float32" + (
+                           f"; {n64} of them are already in float64: the frame itself is "
+                           "invalid (check it with deformtet.validate)" if n64 else ""))
+    return Float32Check(ok=not reasons, reason="; ".join(reasons), rounding_rel=rounding_rel,
+                        n_nonpositive=n_bad, seconds=time.perf_counter() - t0)
+
+
+def check_float32(mesh) -> Float32Check:
+    """Decide whether the float32 walk can trace the current frame of ``mesh``.
+
+    Two tests, both O(size of the mesh) and cheap next to a frame's rays: the float32 rounding
+    of the coordinates must be at most ``F32_MAX_ROUNDING_REL`` of the domain diagonal (a scene
+    far from the coordinate origin relative to its size fails), and every tet must stay
+    positively oriented with its vertices rounded to float32 (exact orientation of the rounded
+    coordinates; a sliver can invert under rounding, and an inverted tet can make the walk
+    loop or leak).  ``intersect`` and ``render`` run it once per call with
+    ``precision="float32"`` and trace the whole frame in float64 when it fails.
+
+    Parameters
+    ----------
+    mesh : TetMesh
+
+    Returns
+    -------
+    Float32Check
+    """
+    topo = _topology(mesh)
+    return _check_float32(topo, topo.points(mesh, "float64"), topo.points(mesh, "float32"))
+
+
+def _check_fallback(fallback):
+    if isinstance(fallback, (bool, np.bool_)):
+        return bool(fallback)
+    if isinstance(fallback, str) and fallback == "rays":
+        return fallback
+    raise ValueError(f"fallback must be True, False or 'rays', got {fallback!r}")
+
+
+def _frame_points(topo, mesh, precision, fallback):
+    """(float64 points, walk points, precision used, reason) in layout order."""
+    pts64 = topo.points(mesh, "float64")
+    if precision == "float64":
+        return pts64, pts64, "float64", ""
+    pts32 = topo.points(mesh, "float32")
+    if fallback is True:
+        chk = _check_float32(topo, pts64, pts32)
+        if not chk.ok:
+            return pts64, pts64, "float64", chk.reason
+    return pts64, pts32, "float32", ""
+
+
 def _broadcast_rays(origins, directions):
     o = _as_points(origins, "origins")
     d = _as_points(directions, "directions")
@@ -322,11 +552,12 @@ def _start_tets(topo, pts64, o, start_hint=None):
 
 
 def intersect(mesh, origins, directions, *, precision="float64", t_max=None, step_cap=None,
-              start_tet=None) -> TraceResult:
+              start_tet=None, fallback=True) -> TraceResult:
     """Trace rays through the tet mesh to the first constrained face.
 
     Each distinct origin is located once (visibility walk); every ray then walks from its
-    origin's tet.
+    origin's tet.  Hits need t > 0: a ray whose origin lies exactly on a surface triangle is
+    continued past it (``origin_on_surface``).
 
     Parameters
     ----------
@@ -343,26 +574,34 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
         Maximum tets per ray (default ``DEFAULT_STEP_CAP``); hits of the cap are counted.
     start_tet : int, optional
         Where the location walk starts (e.g. the previous frame's origin tet).
+    fallback : {True, False, "rays"}
+        With float32: trace the whole call in float64 when :func:`check_float32` fails, and
+        trace rays that end lost or at the step cap again in float64 from their start
+        (counted in ``retried``).  ``"rays"`` only retries rays; False gives the raw float32
+        walk (both for measurements).
 
     Returns
     -------
     TraceResult
         ``(t (n,) float64 inf = miss, face (n,) int64 -1 = miss, steps (n,) int32)`` with
-        ``lost``, ``step_cap_hits``, ``start_searches`` and ``seconds`` attributes.
+        ``lost``, ``step_cap_hits``, ``start_searches``, ``retried``, ``precision_used``,
+        ``origin_on_surface`` and ``seconds`` attributes.
     """
     precision = _check_precision(precision)
+    fallback = _check_fallback(fallback)
     o, d = _broadcast_rays(origins, directions)
     topo = _topology(mesh)
-    pts64 = topo.points(mesh, "float64")
+    pts64, pts, used, reason = _frame_points(topo, mesh, precision, fallback)
     start, _ = _start_tets(topo, pts64, o, start_tet)
     tm = _t_max_array(t_max, len(d))
     cap = DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
-    pts = pts64 if precision == "float64" else topo.points(mesh, "float32")
-    r = _trace_prepared(topo, pts, precision, o, d, start, tm, cap)
+    r, retried, passed = _trace_rays_full(topo, pts64, pts, used, bool(fallback), o, d, start,
+                                          tm, cap)
     st = r["status"]
     return TraceResult(r["t"], r["face"], r["steps"], lost=int((st == _k.ST_LOST).sum()),
                        step_cap_hits=int((st == _k.ST_CAP).sum()), start_searches=r["searched"],
-                       seconds=r["seconds"], status=st)
+                       seconds=r["seconds"], status=st, retried=retried, precision_used=used,
+                       precision_reason=reason, origin_on_surface=passed)
 
 
 def _t_max_array(t_max, n):
@@ -383,18 +622,26 @@ class TetWalk:
     precision : {"float64", "float32"}
     step_cap : int, optional
 
+    fallback : {True, False, "rays"}
+        As in :func:`intersect`.
+
     Attributes
     ----------
-    lost, step_cap_hits : int
+    lost, step_cap_hits, retried : int
         Counters of the last :meth:`intersect` call.
+    precision_used : str
+        Precision of the last :meth:`intersect` call.
     """
 
-    def __init__(self, mesh, precision="float64", step_cap=None):
+    def __init__(self, mesh, precision="float64", step_cap=None, fallback=True):
         self.mesh = mesh
         self.precision = _check_precision(precision)
         self.step_cap = step_cap
+        self.fallback = _check_fallback(fallback)
         self.lost = 0
         self.step_cap_hits = 0
+        self.retried = 0
+        self.precision_used = self.precision
 
     def bounds(self) -> np.ndarray:
         """(2, 3) float64 bounds of the domain."""
@@ -415,7 +662,9 @@ class TetWalk:
         face : (n,) int64, index into ``mesh.surface().faces``, -1 for a miss
         """
         r = intersect(self.mesh, origins, directions, precision=self.precision, t_max=t_max,
-                      step_cap=self.step_cap)
+                      step_cap=self.step_cap, fallback=self.fallback)
         self.lost = r.lost
         self.step_cap_hits = r.step_cap_hits
+        self.retried = r.retried
+        self.precision_used = r.precision_used
         return r.t, r.face
