@@ -67,3 +67,17 @@ def test_cli_rejects_unknown(capsys):
         main(["bench", "tradeoff", "--bogus"])
     with pytest.raises(ValueError, match="unknown study part"):
         run_study("tiny", "unused", parts=("nope",))
+
+
+def test_cli_adds_a_part_to_an_earlier_report(tiny_tetra, capsys):
+    """A later run of one part into the same folder keeps the parts run before."""
+    _, out = tiny_tetra
+    assert main(["bench", "tradeoff", "--tiny", "--parts", "extremes", "--out", str(out)]) == 0
+    report = (out / "REPORT.md").read_text()
+    assert "## Numerical stability at the extremes" in report
+    assert "## Tetrahedralization settings" in report  # kept from the fixture's run
+    assert "deformtet bench tradeoff --tiny" in report
+    cases = json.loads((out / "extremes_cases.json").read_text())
+    f64 = [c for c in cases if c["precision"] == "float64" and c.get("rays")]
+    assert f64 and all(c["lost"] == 0 and c["wrong_hits"] == 0 for c in f64)
+    assert "report:" in capsys.readouterr().out

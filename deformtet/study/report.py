@@ -29,6 +29,34 @@ def _load(name):
         raise
 
 
+def _save_result(res, seconds, level, out: Path) -> None:
+    from .common import _clean
+
+    data = {"name": res.name, "level": level, "seconds": seconds, "notes": res.notes,
+            "plots": [Path(p).name for p in res.plots],
+            "tables": {k: [{c: _clean(v) for c, v in r.items()} for r in rows]
+                       for k, rows in res.tables.items()}}
+    (out / f"{res.name}_result.json").write_text(json.dumps(data, indent=1) + "\n")
+
+
+def _load_result(name, level, out: Path):
+    """(StudyResult, seconds) of a part saved in ``out`` at ``level``, or None."""
+    from .common import StudyResult
+
+    path = out / f"{name}_result.json"
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except ValueError:
+        return None
+    if data.get("level") != level:
+        return None
+    res = StudyResult(name, data["tables"], [out / p for p in data["plots"]], data["notes"],
+                      data["seconds"])
+    return res, float(data["seconds"])
+
+
 def run_study(level: str = "quick", out="out/tradeoff", parts=PARTS, progress: bool = True,
               command: str | None = None) -> dict:
     """Run the study and write ``out/REPORT.md``, ``out/<part>_<table>.csv|json`` and plots.
@@ -72,9 +100,17 @@ def run_study(level: str = "quick", out="out/tradeoff", parts=PARTS, progress: b
         results[name] = res
         for tname, rows in res.tables.items():
             write_table(rows, out / f"{name}_{tname}")
+        _save_result(res, seconds[name], level, out)
         if progress:
             print(f"[{name}] done in {seconds[name]:.0f} s", flush=True)
     total = time.perf_counter() - t_all
+    # parts run earlier into the same folder at the same level stay in the report
+    for name in PARTS:
+        if name not in results:
+            old = _load_result(name, level, out)
+            if old is not None:
+                results[name], seconds[name] = old
+                missing = [m for m in missing if m != name]
     report = out / "REPORT.md"
     report.write_text(_markdown(results, seconds, total, level, missing, out, command))
     (out / "summary.json").write_text(json.dumps(
