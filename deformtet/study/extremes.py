@@ -905,3 +905,14 @@ def _notes(rows, s_first) -> list:
                      f"{r['strength'] / s_first:.2g}x" for r in errs)
                  + " (the first inverted tets lie away from the surface; later ones fold it)")
     return notes
+
+
+def summary_tables(result: StudyResult) -> str:
+    """The cases table's main columns as markdown (every column is in ``extremes_cases.csv``)."""
+    from .common import markdown_table
+
+    cols = ["case", "precision", "rays", "lost", "step_cap_hits", "wrong_hits", "ties",
+            "max_depth_err", "precision_used", "wrong_after_fallback", "outcome"]
+    fmt = {"max_depth_err": ".1e"}
+    return ("### Cases (raw walk counts; `wrong_after_fallback` is what `render` / `intersect` "
+            "return by default)\n\n" + markdown_table(result.tables["cases"], cols, fmt))

@@ -126,7 +126,7 @@ def _markdown(results, seconds, total, level, missing, out, command) -> str:
     if command:
         lines += ["Regenerate with:", "", "```", command, "```", ""]
     lines += [f"Machine: {platform.machine()}, {numba.config.NUMBA_NUM_THREADS} threads; "
-              f"total {total / 60:.1f} min ("
+              f"total {sum(seconds.values()) / 60:.1f} min ("
               + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + "). "
               "Times are medians after a warm-up (numba compilation excluded) on a shared "
               "machine: compare rows within a table, not across runs.", ""]

@@ -185,7 +185,8 @@ def _plots(rows, out: Path, n_pixels: dict) -> list:
         ax.set_yscale("log")
         ax.set_xlabel("render ms per frame (median)")
         ax.set_ylabel("pixels whose hit/miss differs from the input mesh")
-        ax.set_title(f"{m}: speed against image error (points on the dotted line: 0)")
+        ax.set_title(f"{m}: speed against image error\n(points on the dotted line: no pixel "
+                     "differs)", fontsize=10)
         for b, c in colours.items():
             ax.scatter([], [], color=c, label=b)
         ax.legend(fontsize=8)
