@@ -170,6 +170,8 @@ def test_stadium_solid_is_the_union_of_floor_and_stands():
         np.max([p.bounds[1] for p in parts], axis=0)]))
     with pytest.raises(ValueError, match="multiple of 8"):
         tis.stadium_solid(sections=12)
-    # scene() itself is unchanged
+    # the animation uses the same input as the study: the model and the closed stadium solid
     sc = tis.scene(2.0)
-    assert sc.camera == tis.camera(2.0) and len(sc.surfaces) == 3
+    assert sc.camera == tis.camera(2.0) and len(sc.surfaces) == 2
+    assert np.isclose(sc.surfaces[1].volume, solid.volume, rtol=1e-12)
+    assert len(tis.scene(2.0, with_model=False).surfaces) == 1
