@@ -12,11 +12,13 @@ cannot hit its own face again.  Accelerators get the classic offset origin inste
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _shade_kernels as _sk
 from . import trace as _trace
 from ._walk_kernels import ST_CAP, ST_LOST
 from .colormap import DEFAULT_COST_VMAX, cost_to_rgb
@@ -45,12 +47,19 @@ TILE = 16
 
 def tile_order(height: int, width: int, tile: int = TILE) -> np.ndarray:
     """Permutation of row-major pixel indices into tile-major order (tiles row by row, pixels
-    row by row inside a tile)."""
+    row by row inside a tile).  Read-only: cached per image shape (one per animation)."""
+    return _tile_order(int(height), int(width), int(tile))
+
+
+@functools.lru_cache(maxsize=8)
+def _tile_order(height: int, width: int, tile: int) -> np.ndarray:
     i, j = np.divmod(np.arange(height * width), width)
     ti, tj = i // tile, j // tile
     n_tj = -(-width // tile)
     key = ((ti * n_tj + tj) * tile + (i % tile)) * tile + (j % tile)
-    return np.argsort(key, kind="stable")
+    out = np.argsort(key, kind="stable")
+    out.flags.writeable = False
+    return out
 
 
 @dataclass(frozen=True)
@@ -167,26 +176,20 @@ def facing_normals(points, faces, face, directions) -> np.ndarray:
     -------
     (r, 3) float64
     """
-    face = np.asarray(face)
-    out = np.zeros((len(face), 3))
-    hit = face >= 0
-    tri = np.asarray(points, dtype=np.float64)[np.asarray(faces)[face[hit]]]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    ln = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
-    flip = np.einsum("ij,ij->i", n, directions[hit]) > 0
-    n[flip] *= -1
-    out[hit] = n
+    face = np.ascontiguousarray(face, dtype=np.int64)
+    out = np.empty((len(face), 3))
+    _sk.facing_normals(np.ascontiguousarray(points, dtype=np.float64),
+                       np.ascontiguousarray(faces, dtype=np.int64), face,
+                       np.ascontiguousarray(directions, dtype=np.float64), out)
     return out
 
 
 def light_directions(hit_points, light: PointLight):
     """(unit directions to the light (r, 3), distances (r,))."""
-    v = light.position[None, :] - hit_points
-    dist = np.linalg.norm(v, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ldir = v / dist[:, None]
-    ldir[~(dist > 0)] = 0.0
+    p = np.ascontiguousarray(hit_points, dtype=np.float64).reshape(-1, 3)
+    ldir = np.empty_like(p)
+    dist = np.empty(len(p))
+    _sk.light_directions(p, np.asarray(light.position, dtype=np.float64), ldir, dist)
     return ldir, dist
 
 
@@ -216,23 +219,18 @@ def shade(face, normals, light_dirs, visible, *, surface_ids=None, light_intensi
         ``albedo * (ambient + (1 - ambient) * intensity * max(0, n . l) * visible)``, clipped to
         [0, 1] and gamma-encoded (``GAMMA``).
     """
-    face = np.asarray(face)
-    hit = face >= 0
-    r = len(face)
-    lin = np.empty((r, 3))
-    lin[:] = np.asarray(background, dtype=np.float64)
-    pal = np.asarray(PALETTE, dtype=np.float64)
-    if surface_ids is None:
-        albedo = np.broadcast_to(pal[0], (int(hit.sum()), 3))
-    else:
-        sid = np.asarray(surface_ids)[face[hit]]
-        albedo = pal[(np.maximum(sid, 1) - 1) % len(pal)]
-    lam = np.maximum(0.0, np.einsum("ij,ij->i", normals[hit], light_dirs[hit]))
-    lam = lam * float(light_intensity)
-    if visible is not None:
-        lam = lam * np.asarray(visible)[hit]
-    lin[hit] = albedo * (ambient + (1.0 - ambient) * lam)[:, None]
-    return np.round(np.clip(lin, 0.0, 1.0) ** (1.0 / GAMMA) * 255.0).astype(np.uint8)
+    face = np.ascontiguousarray(face, dtype=np.int64)
+    out = np.empty((len(face), 3), dtype=np.uint8)
+    vis = (np.zeros(1, dtype=np.bool_) if visible is None
+           else np.ascontiguousarray(visible, dtype=np.bool_))
+    sid = (np.zeros(1, dtype=np.int64) if surface_ids is None
+           else np.ascontiguousarray(surface_ids, dtype=np.int64))
+    _sk.shade(face, np.ascontiguousarray(normals, dtype=np.float64),
+              np.ascontiguousarray(light_dirs, dtype=np.float64), vis, visible is not None, sid,
+              surface_ids is not None, np.asarray(PALETTE, dtype=np.float64),
+              float(light_intensity), float(ambient), np.asarray(background, dtype=np.float64),
+              1.0 / GAMMA, out)
+    return out
 
 
 # ----------------------------------------------------------------------------- render
