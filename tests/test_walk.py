@@ -8,6 +8,7 @@ import pytest
 from deformtet import TetMesh
 from deformtet import _walk_kernels as K
 from deformtet.predicates import orient3d_exact
+from deformtet.study.extremes import kuhn_lattice
 from deformtet.trace import TetWalk, intersect, locate
 
 PRECISIONS = ["float64", "float32"]
@@ -16,22 +17,7 @@ PRECISIONS = ["float64", "float32"]
 # ----------------------------------------------------------------------------- scenes
 def kuhn_grid(n):
     """Kuhn/Freudenthal subdivision of [0, n]^3: 6 tets per unit cube, integer vertices."""
-    g = np.arange(n + 1)
-    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3).astype(float)
-
-    def idx(c):
-        return (c[0] * (n + 1) + c[1]) * (n + 1) + c[2]
-
-    tets = []
-    for cube in itertools.product(range(n), repeat=3):
-        for perm in itertools.permutations(range(3)):
-            c = list(cube)
-            vs = [idx(c)]
-            for ax in perm:
-                c[ax] += 1
-                vs.append(idx(c))
-            tets.append(vs)
-    return pts, np.array(tets)
+    return kuhn_lattice(n)
 
 
 def kuhn_box_mesh(n=6, lo=2, hi=4):

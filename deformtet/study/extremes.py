@@ -282,13 +282,16 @@ def compare_with_oracle(points, faces, origins, directions, t, face, *, precisio
 
 
 # ============================================================================ scenes
-def kuhn_scene(n: int = 6):
-    """TetMesh of the Kuhn (Freudenthal) subdivision of [0, n]^3 (6 tets per unit cube, integer
-    vertices), label 1 inside the box [2, 4]^3 and label 2 where ``x - y > n / 2``: the box
-    surface (axis-aligned) and the slanted wall ``x - y = n / 2`` are constrained, and every
-    vertex, edge and face lies on exactly representable coordinates."""
-    from ..tetmesh import TetMesh
+def kuhn_lattice(n: int):
+    """Points (integer coordinates, float64) and tets of the Kuhn (Freudenthal) subdivision of
+    [0, n]^3: each unit cube split into 6 tets along its main diagonal, one per permutation of
+    the axes.
 
+    Returns
+    -------
+    points : ((n + 1)^3, 3) float64
+    tets : (6 n^3, 4) int64
+    """
     g = np.arange(n + 1)
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3).astype(float)
 
@@ -304,7 +307,17 @@ def kuhn_scene(n: int = 6):
                 c[ax] += 1
                 vs.append(idx(c))
             tets.append(vs)
-    tets = np.asarray(tets)
+    return pts, np.asarray(tets, dtype=np.int64)
+
+
+def kuhn_scene(n: int = 6):
+    """TetMesh of the Kuhn (Freudenthal) subdivision of [0, n]^3 (6 tets per unit cube, integer
+    vertices), label 1 inside the box [2, 4]^3 and label 2 where ``x - y > n / 2``: the box
+    surface (axis-aligned) and the slanted wall ``x - y = n / 2`` are constrained, and every
+    vertex, edge and face lies on exactly representable coordinates."""
+    from ..tetmesh import TetMesh
+
+    pts, tets = kuhn_lattice(n)
     cen = pts[tets].mean(axis=1)
     labels = ((cen > 2) & (cen < 4)).all(axis=1).astype(int)
     labels[cen[:, 0] - cen[:, 1] > n / 2] = 2
