@@ -93,3 +93,24 @@ def shade(face, normals, ldir, visible, use_visible, sid, use_sid, palette, inte
         for k in range(3):
             v = min(max(palette[p, k] * s, 0.0), 1.0)
             out[i, k] = np.uint8(round(v ** inv_gamma * 255.0))
+
+
+@nb.njit(parallel=True, cache=True)
+def scatter(order, src, dst):
+    """dst[order[i]] = src[i] (rows), e.g. tile order back to pixel order."""
+    for i in nb.prange(len(order)):
+        dst[order[i]] = src[i]
+
+
+@nb.njit(parallel=True, cache=True)
+def hit_points(face, bary, vid, pts, out):
+    """out[i] = sum_k bary[i, k] pts[vid[i, k]] for a hit (face >= 0), NaN for a miss."""
+    for i in nb.prange(len(face)):
+        if face[i] < 0:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+            out[i, 2] = np.nan
+            continue
+        for c in range(3):
+            out[i, c] = (bary[i, 0] * pts[vid[i, 0], c] + bary[i, 1] * pts[vid[i, 1], c]
+                         + bary[i, 2] * pts[vid[i, 2], c])

@@ -327,10 +327,10 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
-        inv = np.empty(n, dtype=np.int64)
-        inv[order] = np.arange(n)
-        for key in _trace._RAY_KEYS:
-            r[key] = r[key][inv]
+        for key in _trace._RAY_KEYS:  # tile order back to pixel order
+            a = r[key]
+            r[key] = np.empty_like(a)
+            _sk.scatter(order, a, r[key])
         st = r["status"]
         counters["primary_lost"] = int((st == ST_LOST).sum())
         counters["primary_step_cap_hits"] = int((st == ST_CAP).sum())
@@ -338,10 +338,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         t, face, steps = r["t"], r["face"], r["steps"]
         hit = face >= 0
         # hit points from the walk's barycentrics (inside the hit triangle)
-        bary = r["bary"][hit]
-        vid = r["vid"][hit]
-        hitp = np.full((n, 3), np.nan)
-        hitp[hit] = np.einsum("ij,ijk->ik", bary, pts64[vid])
+        hitp = np.empty((n, 3))
+        _sk.hit_points(face, r["bary"], r["vid"], pts64, hitp)
     else:
         t0 = time.perf_counter()
         t, face, nodes = _call_accelerator(accelerator, origins, dirs, None, stats=True)
@@ -354,7 +352,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
 
     t0 = time.perf_counter()
     normals = facing_normals(mesh.points, mesh.surface_faces, face, dirs)
-    ldir, ldist = light_directions(np.where(hit[:, None], hitp, 0.0), light)
+    ldir, ldist = light_directions(hitp, light)  # misses (NaN) get 0 directions
     lit = hit & (np.einsum("ij,ij->i", normals, ldir) > 0)
     timings["shade"] += time.perf_counter() - t0
 
