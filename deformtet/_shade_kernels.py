@@ -75,12 +75,15 @@ def shade(face, normals, ldir, visible, use_visible, sid, use_sid, palette, inte
           background, inv_gamma, out):
     """out[i] (uint8 RGB): Lambert with ambient, gamma-encoded; background for a miss."""
     npal = palette.shape[0]
+    bg = np.empty(3, np.uint8)  # the same for every miss: encoded once
+    for k in range(3):
+        v = min(max(background[k], 0.0), 1.0)
+        bg[k] = np.uint8(round(v ** inv_gamma * 255.0))
     for i in nb.prange(len(face)):
         f = face[i]
         if f < 0:
             for k in range(3):
-                v = min(max(background[k], 0.0), 1.0)
-                out[i, k] = np.uint8(round(v ** inv_gamma * 255.0))
+                out[i, k] = bg[k]
             continue
         p = 0
         if use_sid:
@@ -96,13 +99,6 @@ def shade(face, normals, ldir, visible, use_visible, sid, use_sid, palette, inte
 
 
 @nb.njit(parallel=True, cache=True)
-def scatter(order, src, dst):
-    """dst[order[i]] = src[i] (rows), e.g. tile order back to pixel order."""
-    for i in nb.prange(len(order)):
-        dst[order[i]] = src[i]
-
-
-@nb.njit(parallel=True, cache=True)
 def hit_points(face, bary, vid, pts, out):
     """out[i] = sum_k bary[i, k] pts[vid[i, k]] for a hit (face >= 0), NaN for a miss."""
     for i in nb.prange(len(face)):
@@ -114,3 +110,62 @@ def hit_points(face, bary, vid, pts, out):
         for c in range(3):
             out[i, c] = (bary[i, 0] * pts[vid[i, 0], c] + bary[i, 1] * pts[vid[i, 1], c]
                          + bary[i, 2] * pts[vid[i, 2], c])
+
+
+@nb.njit(parallel=True, cache=True)
+def pinhole_directions(fwd, right, up, xs, ys, out):
+    """out[i * w + j]: unit vector along fwd + xs[j] right + ys[i] up (row-major pixels)."""
+    w = len(xs)
+    for i in nb.prange(len(ys)):
+        y = ys[i]
+        for j in range(w):
+            x = xs[j]
+            dx = (fwd[0] + x * right[0]) + y * up[0]
+            dy = (fwd[1] + x * right[1]) + y * up[1]
+            dz = (fwd[2] + x * right[2]) + y * up[2]
+            ln = math.sqrt(dx * dx + dy * dy + dz * dz)
+            r = i * w + j
+            out[r, 0] = dx / ln
+            out[r, 1] = dy / ln
+            out[r, 2] = dz / ln
+
+
+@nb.njit(parallel=True, cache=True)
+def lit_mask(face, normals, ldir, out):
+    """out[i]: ray i hit a surface whose (viewer-facing) normal faces the light."""
+    for i in nb.prange(len(face)):
+        out[i] = face[i] >= 0 and (normals[i, 0] * ldir[i, 0] + normals[i, 1] * ldir[i, 1]
+                                   + normals[i, 2] * ldir[i, 2]) > 0.0
+
+
+@nb.njit(parallel=True, cache=True)
+def shadow_starts(idx, bary, vid, pts, light, bary_min, out_o, out_d, out_dist):
+    """Shadow ray k of pixel idx[k]: origin on its hit triangle with every barycentric at least
+    bary_min (renormalised), unit direction and distance to the light."""
+    for k in nb.prange(len(idx)):
+        i = idx[k]
+        b0 = max(bary[i, 0], bary_min)
+        b1 = max(bary[i, 1], bary_min)
+        b2 = max(bary[i, 2], bary_min)
+        s = b0 + b1 + b2
+        b0 /= s
+        b1 /= s
+        b2 /= s
+        a = vid[i, 0]
+        b = vid[i, 1]
+        c = vid[i, 2]
+        for q in range(3):
+            out_o[k, q] = b0 * pts[a, q] + b1 * pts[b, q] + b2 * pts[c, q]
+        vx = light[0] - out_o[k, 0]
+        vy = light[1] - out_o[k, 1]
+        vz = light[2] - out_o[k, 2]
+        dd = math.sqrt(vx * vx + vy * vy + vz * vz)
+        out_dist[k] = dd
+        if dd > 0.0:
+            out_d[k, 0] = vx / dd
+            out_d[k, 1] = vy / dd
+            out_d[k, 2] = vz / dd
+        else:
+            out_d[k, 0] = 0.0
+            out_d[k, 1] = 0.0
+            out_d[k, 2] = 0.0

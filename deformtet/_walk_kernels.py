@@ -501,9 +501,9 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
 
 @nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                 step_cap, lo, hi, out_t, out_face, out_steps, out_status, out_tet, out_lface,
-                 out_bary, out_vid):
-    """Rays lo..hi-1, one after another (see ``_trace_rays``).
+                 step_cap, seq, lo, hi, out_t, out_face, out_steps, out_status, out_tet,
+                 out_lface, out_bary, out_vid):
+    """Rays seq[lo:hi], one after another (see ``_trace_rays``).
 
     Flat views with unsigned indices in the hot loop: no negative-index wraparound, shifts
     instead of stride multiplies.
@@ -512,10 +512,13 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     P = pts2.ravel()
     exact32 = _is_f32(pts2)  # compile-time: float32 points take the filter-free exact path
     searched = 0
-    for i in range(lo, hi):
-        ox = origins[i, 0]
-        oy = origins[i, 1]
-        oz = origins[i, 2]
+    shared = origins.shape[0] == 1  # one origin for every ray (a pinhole camera)
+    for ii in range(lo, hi):
+        i = seq[ii]
+        io = 0 if shared else i
+        ox = origins[io, 0]
+        oy = origins[io, 1]
+        oz = origins[io, 2]
         kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
         okx = _pick(kx, ox, oy, oz)
         oky = _pick(ky, ox, oy, oz)
@@ -592,10 +595,13 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, out_t, out_face, out_steps, out_status, out_tet, out_lface, out_bary,
-                out_vid):
+                step_cap, seq, out_t, out_face, out_steps, out_status, out_tet, out_lface,
+                out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
+    origins (n, 3), or (1, 3): one origin shared by all rays.  seq (n,): the order in which the
+    rays are traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
+    the same tets one after another); every output is indexed by ray, not by position in seq.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
@@ -610,7 +616,7 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
         lo = c * _CHUNK
         hi = min(n, lo + _CHUNK)
         searched[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start, start_face,
-                                   ignore_tri, t_max, step_cap, lo, hi, out_t, out_face,
+                                   ignore_tri, t_max, step_cap, seq, lo, hi, out_t, out_face,
                                    out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
     return searched.sum()
 

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _shade_kernels as _sk
+
 
 def _vec3(v, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=np.float64)
@@ -132,10 +134,10 @@ class Camera:
         tan_x = tan_y * self.width / self.height
         x = (2.0 * (np.arange(self.width) + 0.5) / self.width - 1.0) * tan_x
         y = (1.0 - 2.0 * (np.arange(self.height) + 0.5) / self.height) * tan_y
-        d = (fwd[None, None, :] + x[None, :, None] * right[None, None, :]
-             + y[:, None, None] * up[None, None, :])
-        d = d.reshape(-1, 3)
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        # normalize(fwd + x right + y up) per pixel, in one parallel pass
+        d = np.empty((self.width * self.height, 3))
+        _sk.pinhole_directions(fwd, right, up, x, y, d)
+        return d
 
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
         """Primary rays in row-major pixel order.

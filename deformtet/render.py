@@ -320,17 +320,13 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
         start = np.full(n, eye_l[0], dtype=np.int64)
-        order = tile_order(h, w)
+        # one shared origin; rays traced in tile order, results in pixel order
         r, retried, passed = _trace._trace_rays_full(
-            topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(origins[order]),
-            np.ascontiguousarray(dirs[order]), start, np.full(n, np.inf), cap)
+            topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
+            dirs, start, np.full(n, np.inf), cap, seq=np.array(tile_order(h, w)))
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
-        for key in _trace._RAY_KEYS:  # tile order back to pixel order
-            a = r[key]
-            r[key] = np.empty_like(a)
-            _sk.scatter(order, a, r[key])
         st = r["status"]
         counters["primary_lost"] = int((st == ST_LOST).sum())
         counters["primary_step_cap_hits"] = int((st == ST_CAP).sum())
@@ -353,7 +349,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     t0 = time.perf_counter()
     normals = facing_normals(mesh.points, mesh.surface_faces, face, dirs)
     ldir, ldist = light_directions(hitp, light)  # misses (NaN) get 0 directions
-    lit = hit & (np.einsum("ij,ij->i", normals, ldir) > 0)
+    lit = np.empty(n, dtype=np.bool_)
+    _sk.lit_mask(np.ascontiguousarray(face, dtype=np.int64), normals, ldir, lit)
     timings["shade"] += time.perf_counter() - t0
 
     visible = None
@@ -364,10 +361,12 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         if len(idx):
             if accelerator is None:
                 # start on the hit face, in the tet the primary ray reached it from
-                b = np.maximum(r["bary"][idx], SHADOW_BARY_MIN)
-                b /= b.sum(axis=1, keepdims=True)
-                so = np.einsum("ij,ijk->ik", b, pts64[r["vid"][idx]])
-                sd, sdist = light_directions(so, light)
+                so = np.empty((len(idx), 3))
+                sd = np.empty((len(idx), 3))
+                sdist = np.empty(len(idx))
+                _sk.shadow_starts(idx, r["bary"], r["vid"], pts64,
+                                  np.asarray(light.position, dtype=np.float64),
+                                  SHADOW_BARY_MIN, so, sd, sdist)
                 sr, sretried, _ = _trace._trace_rays_full(
                     topo, pts64, pts, used, bool(fallback), so, sd, r["tet"][idx], sdist, cap,
                     start_face=r["lface"][idx].astype(np.int8), ignore_tri=face[idx],

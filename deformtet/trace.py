@@ -286,9 +286,19 @@ def _check_dirs(d: np.ndarray) -> None:
         )
 
 
+def _take(origins, idx):
+    """origins[idx] as a contiguous array; origins may be one (1, 3) row shared by all rays."""
+    if len(origins) == 1:
+        return np.ascontiguousarray(np.broadcast_to(origins, (len(idx), 3)))
+    return np.ascontiguousarray(origins[idx])
+
+
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
-                    ignore_tri=None):
+                    ignore_tri=None, seq=None):
+    """Run the walk kernel.  origins (n, 3) or (1, 3) (shared); seq: tracing order or None."""
     n = len(dirs)
+    if seq is None:
+        seq = np.arange(n, dtype=np.int64)
     if start_face is None:
         start_face = np.full(n, -1, np.int8)
     if ignore_tri is None:
@@ -303,7 +313,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
     searched = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins, dirs,
-                              start, start_face, ignore_tri, t_max, int(step_cap), out_t,
+                              start, start_face, ignore_tri, t_max, int(step_cap), seq, out_t,
                               out_face, out_steps, out_status, out_tet, out_lface, out_bary,
                               out_vid)
     sec = time.perf_counter() - t0
@@ -348,7 +358,7 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
             break
         tri = pts[r["vid"][cand]].astype(np.float64)  # (k, 3, 3)
         k = len(cand)
-        p = np.concatenate([tri.reshape(-1, 3), origins[cand]])
+        p = np.concatenate([tri.reshape(-1, 3), _take(origins, cand)])
         tets = np.column_stack([3 * np.arange(k), 3 * np.arange(k) + 1, 3 * np.arange(k) + 2,
                                 3 * k + np.arange(k)])
         signs, _, _ = orient_tets(p, tets)
@@ -371,7 +381,7 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
         if len(sel) == 0:
             break
         back = np.argmax(topo.nbr[nxt] == tet[:, None], axis=1).astype(np.int8)
-        sub = _trace_prepared(topo, pts, precision, np.ascontiguousarray(origins[sel]),
+        sub = _trace_prepared(topo, pts, precision, _take(origins, sel),
                               np.ascontiguousarray(dirs[sel]), nxt, t_max[sel], step_cap,
                               start_face=back)
         _put(r, sel, sub)
@@ -379,13 +389,15 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
 
 
 def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start, t_max,
-                     step_cap, start_face=None, ignore_tri=None, pass_origin=True):
+                     step_cap, start_face=None, ignore_tri=None, pass_origin=True, seq=None):
     """Trace, continue past surfaces at the origin, retry float32 failures in float64.
 
-    Returns (result dict, rays retried in float64, continuations past a surface at the origin).
+    origins (n, 3) or (1, 3) (one origin shared by all rays); seq: the tracing order (see
+    ``_walk_kernels._trace_rays``), None for 0..n-1.  Returns (result dict, rays retried in
+    float64, continuations past a surface at the origin).
     """
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
-                        start_face=start_face, ignore_tri=ignore_tri)
+                        start_face=start_face, ignore_tri=ignore_tri, seq=seq)
     passed = 0
     if pass_origin:
         passed = _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max,
@@ -395,7 +407,7 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
         idx = np.flatnonzero((r["status"] == _k.ST_LOST) | (r["status"] == _k.ST_CAP))
         if len(idx):
             sub, _, p2 = _trace_rays_full(
-                topo, pts64, pts64, "float64", False, np.ascontiguousarray(origins[idx]),
+                topo, pts64, pts64, "float64", False, _take(origins, idx),
                 np.ascontiguousarray(dirs[idx]), start[idx], t_max[idx], step_cap,
                 None if start_face is None else start_face[idx],
                 None if ignore_tri is None else ignore_tri[idx], pass_origin)
