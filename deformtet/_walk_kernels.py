@@ -412,12 +412,17 @@ _UFV2 = np.uint64(_FV2)
 
 
 @nb.njit(**_JIT)
-def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, step_cap):
+def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, step_cap, TM,
+          rmask):
     """Walk from tet ut, leaving it through its local face uf (known to be pierced, exit sign).
 
-    R and P are the flat record and point arrays.  Returns (status, tri, tet, local face,
-    steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the
-    outward order of ``tet`` with its projected coordinates.
+    R and P are the flat record and point arrays.  TM (flat, per tet and local face, indexed by
+    the face code ``4 * tet + face``) and rmask (the ray's) are the early-exit masks
+    (``_cull_masks``, ``_ray_cull_mask``): a ray entering a tet through a face with
+    ``TM & rmask`` is beyond a plane of the constrained faces' box that it moves away from, so
+    nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+    Y2) where (i0, i1, i2) is the last exit face in the outward order of ``tet`` with its
+    projected coordinates.
     """
     exact32 = _is_f32(P)  # compile-time constant
     # carried face (i0, i1, i2): the exit face of tet ut in its outward order
@@ -441,6 +446,9 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
             ut = uc >> _U2
             k = uc & _U3
             steps += 1
+            if TM[uc] & rmask:
+                code = -1  # entered beyond the constrained faces' box for good: a miss
+                break
             # entry face of ut = local face k; its outward order (x, y, z) is a rotation of the
             # reversed carried face (i0, i2, i1)
             l0 = np.uint64(k == _U0)
@@ -501,7 +509,7 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
 
 @nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                 step_cap, seq, lo, hi, out_t, out_face, out_steps, out_status, out_tet,
+                 step_cap, seq, TM, lo, hi, out_t, out_face, out_steps, out_status, out_tet,
                  out_lface, out_bary, out_vid):
     """Rays seq[lo:hi], one after another (see ``_trace_rays``).
 
@@ -563,9 +571,18 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
                 out_tet[i] = t0
                 out_lface[i] = -1
                 continue
+        rmask = _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+        if TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
+            out_t[i] = np.inf
+            out_face[i] = -1
+            out_steps[i] = 1
+            out_status[i] = ST_MISS
+            out_tet[i] = t
+            out_lface[i] = -1
+            continue
         (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
          Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, np.uint64(t),
-                     np.uint64(f), np.int64(ignore_tri[i]), step_cap)
+                     np.uint64(f), np.int64(ignore_tri[i]), step_cap, TM, rmask)
         th = np.inf
         bp = bq = br = 0.0
         if status == ST_HIT:
@@ -595,13 +612,15 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, seq, out_t, out_face, out_steps, out_status, out_tet, out_lface,
+                step_cap, seq, TM, out_t, out_face, out_steps, out_status, out_tet, out_lface,
                 out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
     origins (n, 3), or (1, 3): one origin shared by all rays.  seq (n,): the order in which the
     rays are traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
+    TM (4 m,) uint8: early-exit masks per tet and local face (``_cull_masks``; all zero walks
+    every ray to its end).
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
@@ -616,9 +635,70 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
         lo = c * _CHUNK
         hi = min(n, lo + _CHUNK)
         searched[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start, start_face,
-                                   ignore_tri, t_max, step_cap, seq, lo, hi, out_t, out_face,
+                                   ignore_tri, t_max, step_cap, seq, TM, lo, hi, out_t, out_face,
                                    out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
     return searched.sum()
+
+
+# ----------------------------------------------------------------------------- early exit
+# A ray that is strictly beyond one of the six planes of the constrained faces' bounding box,
+# and does not move back towards it, has nothing left to hit.  Per vertex (per frame), bit 2a
+# is set when its coordinate a lies above the box and bit 2a+1 when below it; per tet face, the
+# AND over its three vertices; per ray, bit 2a when d_a >= 0 and bit 2a+1 when d_a <= 0.  A
+# walk entering a tet through a face with ``mask & rmask != 0`` pierces that face at a convex
+# combination of its vertices, so strictly beyond the plane, and stays beyond it: a miss.  Only
+# comparisons of coordinates: exact, in either precision.
+@nb.njit(**_JIT)
+def _ray_cull_mask(dx, dy, dz):
+    m = 0
+    if dx >= 0.0:
+        m |= 1
+    if dx <= 0.0:
+        m |= 2
+    if dy >= 0.0:
+        m |= 4
+    if dy <= 0.0:
+        m |= 8
+    if dz >= 0.0:
+        m |= 16
+    if dz <= 0.0:
+        m |= 32
+    return np.uint8(m)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _cull_masks(R2, pts, sv, out):
+    """out[4 t + f]: the box planes face f of tet t lies strictly beyond (see above); the box is
+    that of the points sv (the vertices of the constrained faces).  No points: all zero."""
+    m = R2.shape[0]
+    n = pts.shape[0]
+    vm = np.zeros(n, np.uint8)
+    if len(sv) > 0:
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        for q in range(len(sv)):
+            for a in range(3):
+                x = np.float64(pts[sv[q], a])
+                lo[a] = min(lo[a], x)
+                hi[a] = max(hi[a], x)
+        for v in prange(n):
+            mk = 0
+            for a in range(3):
+                x = np.float64(pts[v, a])
+                if x > hi[a]:
+                    mk |= 1 << (2 * a)
+                if x < lo[a]:
+                    mk |= 2 << (2 * a)
+            vm[v] = mk
+    for t in prange(m):
+        m0 = vm[R2[t, 0]]
+        m1 = vm[R2[t, 1]]
+        m2 = vm[R2[t, 2]]
+        m3 = vm[R2[t, 3]]
+        out[4 * t] = m1 & m2 & m3
+        out[4 * t + 1] = m0 & m2 & m3
+        out[4 * t + 2] = m0 & m1 & m3
+        out[4 * t + 3] = m0 & m1 & m2
 
 
 # ----------------------------------------------------------------------------- point location

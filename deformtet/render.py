@@ -320,10 +320,11 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
         start = np.full(n, eye_l[0], dtype=np.int64)
+        cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' box, per frame
         # one shared origin; rays traced in tile order, results in pixel order
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, seq=np.array(tile_order(h, w)))
+            dirs, start, np.full(n, np.inf), cap, seq=np.array(tile_order(h, w)), cull=cull)
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
@@ -370,7 +371,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                 sr, sretried, _ = _trace._trace_rays_full(
                     topo, pts64, pts, used, bool(fallback), so, sd, r["tet"][idx], sdist, cap,
                     start_face=r["lface"][idx].astype(np.int8), ignore_tri=face[idx],
-                    pass_origin=False)
+                    pass_origin=False, cull=cull)
                 counters["float32_retried"] += sretried
                 timings["shadow"] = sr["seconds"]
                 sst = sr["status"]

@@ -122,6 +122,9 @@ class _Topology:
         self.vert_old2new, self.vert_new2old = v_o2n, v_n2o
         self.n_tets = m
         self.n_points = n
+        sf = np.asarray(mesh.surface_faces, dtype=np.int64).reshape(-1)
+        #: layout ids of the constrained faces' vertices (their box bounds every hit)
+        self.surf_verts = np.ascontiguousarray(v_o2n[np.unique(sf)], dtype=np.int64)
 
     def points(self, mesh, precision: str) -> np.ndarray:
         """(n, 3) current points in layout order, float64 or float32."""
@@ -293,12 +296,31 @@ def _take(origins, idx):
     return np.ascontiguousarray(origins[idx])
 
 
+def cull_masks(topo, pts) -> np.ndarray:
+    """(4 m,) uint8 early-exit masks per tet and local face for these points (layout order).
+
+    Bit 2a (2a + 1) of entry ``4 t + f`` is set when the three vertices of face f of tet t all
+    lie above (below) the bounding box of the constrained faces along axis a.  A walk entering
+    a tet through such a face while moving away from that plane (or parallel to it) has nothing
+    left to hit and ends as a miss.  Exact comparisons.
+    """
+    out = np.empty(4 * topo.n_tets, np.uint8)
+    _k._cull_masks(topo.rec, pts, topo.surf_verts, out)
+    return out
+
+
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
-                    ignore_tri=None, seq=None):
-    """Run the walk kernel.  origins (n, 3) or (1, 3) (shared); seq: tracing order or None."""
+                    ignore_tri=None, seq=None, cull=None):
+    """Run the walk kernel.  origins (n, 3) or (1, 3) (shared); seq: tracing order or None;
+    cull: the tets' early-exit masks for pts (``cull_masks``), None to compute them, False to
+    walk every ray to its end (for measurements and tests)."""
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
+    if cull is None:
+        cull = cull_masks(topo, pts)
+    elif cull is False:
+        cull = np.zeros(4 * topo.n_tets, np.uint8)
     if start_face is None:
         start_face = np.full(n, -1, np.int8)
     if ignore_tri is None:
@@ -313,7 +335,8 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
     searched = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins, dirs,
-                              start, start_face, ignore_tri, t_max, int(step_cap), seq, out_t,
+                              start, start_face, ignore_tri, t_max, int(step_cap), seq, cull,
+                              out_t,
                               out_face, out_steps, out_status, out_tet, out_lface, out_bary,
                               out_vid)
     sec = time.perf_counter() - t0
@@ -336,7 +359,7 @@ def _put(r, idx, sub):
 
 
 def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step_cap,
-                             max_rounds=8):
+                             max_rounds=8, cull=None):
     """Continue rays whose hit lies exactly at their origin, past that triangle.
 
     A ray from an origin exactly on a constrained face starts in a tet on either side of it
@@ -383,25 +406,29 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
         back = np.argmax(topo.nbr[nxt] == tet[:, None], axis=1).astype(np.int8)
         sub = _trace_prepared(topo, pts, precision, _take(origins, sel),
                               np.ascontiguousarray(dirs[sel]), nxt, t_max[sel], step_cap,
-                              start_face=back)
+                              start_face=back, cull=cull)
         _put(r, sel, sub)
     return n_passed
 
 
 def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start, t_max,
-                     step_cap, start_face=None, ignore_tri=None, pass_origin=True, seq=None):
+                     step_cap, start_face=None, ignore_tri=None, pass_origin=True, seq=None,
+                     cull=None):
     """Trace, continue past surfaces at the origin, retry float32 failures in float64.
 
     origins (n, 3) or (1, 3) (one origin shared by all rays); seq: the tracing order (see
-    ``_walk_kernels._trace_rays``), None for 0..n-1.  Returns (result dict, rays retried in
-    float64, continuations past a surface at the origin).
+    ``_walk_kernels._trace_rays``), None for 0..n-1; cull: early-exit masks for pts (see
+    ``_trace_prepared``).  Returns (result dict, rays retried in float64, continuations past a
+    surface at the origin).
     """
+    if cull is None:
+        cull = cull_masks(topo, pts)
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
-                        start_face=start_face, ignore_tri=ignore_tri, seq=seq)
+                        start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull)
     passed = 0
     if pass_origin:
         passed = _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max,
-                                          step_cap)
+                                          step_cap, cull=cull)
     retried = 0
     if precision == "float32" and fallback:
         idx = np.flatnonzero((r["status"] == _k.ST_LOST) | (r["status"] == _k.ST_CAP))
@@ -410,7 +437,8 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
                 topo, pts64, pts64, "float64", False, _take(origins, idx),
                 np.ascontiguousarray(dirs[idx]), start[idx], t_max[idx], step_cap,
                 None if start_face is None else start_face[idx],
-                None if ignore_tri is None else ignore_tri[idx], pass_origin)
+                None if ignore_tri is None else ignore_tri[idx], pass_origin,
+                cull=False if cull is False else None)
             _put(r, idx, sub)  # steps: the float32 attempt's are kept in the count
             retried = len(idx)
             passed += p2

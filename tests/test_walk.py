@@ -331,6 +331,41 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene):
         np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
 
 
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
+    """Rays that leave the constrained faces' bounding box for good stop there as misses: every
+    face and depth must equal those of the walk run to the domain boundary, with fewer tets."""
+    from deformtet import trace as tr
+
+    mesh = kuhn_box_mesh(n=12, lo=5, hi=7)  # the constrained box fills 1/216 of the domain
+    rng = np.random.default_rng(8)
+    n = 20000
+    o = rng.uniform(3.3, 8.7, (n, 3))
+    d = unit(rng.normal(size=(n, 3)))
+    topo = tr._topology(mesh)
+    pts = topo.points(mesh, precision)
+    start, _ = tr._start_tets(topo, topo.points(mesh, "float64"), o)
+    tmax = np.full(n, np.inf)
+    masks = tr.cull_masks(topo, pts)
+    assert masks.any()
+    full = tr._trace_prepared(topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
+                              cull=False)
+    cut = tr._trace_prepared(topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
+                             cull=masks)
+    np.testing.assert_array_equal(cut["face"], full["face"])
+    np.testing.assert_array_equal(cut["t"], full["t"])
+    np.testing.assert_array_equal(cut["status"], full["status"])
+    assert (cut["steps"] <= full["steps"]).all()
+    miss = full["face"] < 0
+    assert miss.mean() > 0.2 and cut["steps"][miss].sum() < 0.8 * full["steps"][miss].sum()
+    # the criterion itself: a ray stopped early is beyond the box of the sphere and moving away
+    lo, hi = np.full(3, 5.0), np.full(3, 7.0)
+    early = np.flatnonzero(cut["steps"] < full["steps"])
+    assert len(early) > 0
+    far = o[early] + 100.0 * d[early]  # far along the ray: still outside the box on some axis
+    assert ((far > hi) | (far < lo)).any(axis=1).all()
+
+
 def test_step_cap_is_counted(sphere_scene):
     o = np.zeros((100, 3))
     d = unit(np.random.default_rng(2).normal(size=(100, 3)))
