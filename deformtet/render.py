@@ -357,7 +357,11 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     visible = None
     if shadows:
         visible = np.ones(n, dtype=bool)
-        idx = np.flatnonzero(lit)
+        if accelerator is None:
+            order = tile_order(h, w)
+            idx = order[lit[order]]  # lit pixels in tile order: neighbours walk the same tets
+        else:
+            idx = np.flatnonzero(lit)
         counters["shadow_rays"] = int(len(idx))
         if len(idx):
             if accelerator is None:
