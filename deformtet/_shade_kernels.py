@@ -50,24 +50,31 @@ def facing_normals(points, faces, face, dirs, out):
         out[i, 2] = nz
 
 
+@nb.njit(cache=True)
+def _toward(light, p, i, ldir, dist, k):
+    """ldir[k], dist[k]: unit direction and distance from point p[i] to the light (0, 0 when
+    the point is the light or not finite)."""
+    vx = light[0] - p[i, 0]
+    vy = light[1] - p[i, 1]
+    vz = light[2] - p[i, 2]
+    d = math.sqrt(vx * vx + vy * vy + vz * vz)
+    dist[k] = d
+    if d > 0.0:
+        ldir[k, 0] = vx / d
+        ldir[k, 1] = vy / d
+        ldir[k, 2] = vz / d
+    else:
+        ldir[k, 0] = 0.0
+        ldir[k, 1] = 0.0
+        ldir[k, 2] = 0.0
+
+
 @nb.njit(parallel=True, cache=True)
 def light_directions(hitp, light, ldir, dist):
     """ldir[i], dist[i]: unit direction and distance from hitp[i] to the light (0, 0 when the
     point is the light or not finite)."""
     for i in nb.prange(len(hitp)):
-        vx = light[0] - hitp[i, 0]
-        vy = light[1] - hitp[i, 1]
-        vz = light[2] - hitp[i, 2]
-        d = math.sqrt(vx * vx + vy * vy + vz * vz)
-        dist[i] = d
-        if d > 0.0:
-            ldir[i, 0] = vx / d
-            ldir[i, 1] = vy / d
-            ldir[i, 2] = vz / d
-        else:
-            ldir[i, 0] = 0.0
-            ldir[i, 1] = 0.0
-            ldir[i, 2] = 0.0
+        _toward(light, hitp, i, ldir, dist, i)
 
 
 @nb.njit(parallel=True, cache=True)
@@ -156,16 +163,4 @@ def shadow_starts(idx, bary, vid, pts, light, bary_min, out_o, out_d, out_dist):
         c = vid[i, 2]
         for q in range(3):
             out_o[k, q] = b0 * pts[a, q] + b1 * pts[b, q] + b2 * pts[c, q]
-        vx = light[0] - out_o[k, 0]
-        vy = light[1] - out_o[k, 1]
-        vz = light[2] - out_o[k, 2]
-        dd = math.sqrt(vx * vx + vy * vy + vz * vz)
-        out_dist[k] = dd
-        if dd > 0.0:
-            out_d[k, 0] = vx / dd
-            out_d[k, 1] = vy / dd
-            out_d[k, 2] = vz / dd
-        else:
-            out_d[k, 0] = 0.0
-            out_d[k, 1] = 0.0
-            out_d[k, 2] = 0.0
+        _toward(light, out_o, k, out_d, out_dist, k)

@@ -563,20 +563,18 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             searched += 1
             t, f = _start_search(R2, NB, pts2, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz,
                                  exact32)
-            if t < 0:
-                out_t[i] = np.inf
-                out_face[i] = -1
-                out_steps[i] = 1
-                out_status[i] = ST_LOST
-                out_tet[i] = t0
-                out_lface[i] = -1
-                continue
         rmask = _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2])
-        if TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
+        done = -1  # a ray that ends before walking: lost, or a start tet wholly beyond the box
+        if t < 0:
+            done = ST_LOST
+            t = t0
+        elif TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
+            done = ST_MISS
+        if done >= 0:
             out_t[i] = np.inf
             out_face[i] = -1
             out_steps[i] = 1
-            out_status[i] = ST_MISS
+            out_status[i] = done
             out_tet[i] = t
             out_lface[i] = -1
             continue
