@@ -341,6 +341,9 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
                              "backend needs closed surfaces to label inside and outside. Use "
                              "backend='ftetwild' (or 'auto'), which accepts open surfaces")
     cell = float(options.get("box_cell", BOX_CELL_REL))
+    if not (np.isfinite(cell) and 0.0 < cell <= 1.0):
+        raise InputError(f"box_cell must be in (0, 1] (a fraction of the domain box's longest "
+                         f"side), got {options.get('box_cell')!r}")
     verts, faces, ids, n_surf_verts = _plc(surfaces, domain, _box_divisions(domain, cell))
     out = _run("tetgen", verts, faces, switches, isolate, progress, "tetgen build")
     points, tets = out["points"], out["tets"]
@@ -550,7 +553,10 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     isolate : bool
         Run the native mesher in a child process so a crash cannot kill the caller.
     **options
-        tetgen: ``minratio``, ``mindihedral``, ``switches``. ftetwild: ``epsilon`` (envelope,
+        tetgen: ``minratio``, ``mindihedral``, ``switches``, ``box_cell`` (the domain box faces
+        are pre-divided into cells of this fraction of the box's longest side, default
+        ``BOX_CELL_REL`` = 0.125; larger cells mean fewer tets per ray in empty space but
+        larger tets there, which invert sooner under strong fields). ftetwild: ``epsilon`` (envelope,
         relative to the surfaces' bbox diagonal), ``edge_length`` (target, relative likewise),
         ``optimize``, ``num_opt_iter``, ``stop_energy``, ``coarsen``, ``simplify``,
         ``num_threads``, ``max_triangles`` (quadric pre-decimation of larger inputs, default

@@ -157,6 +157,27 @@ def test_domain_must_contain_surfaces(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+def test_box_cell_sets_the_domain_box_division(tmp_path):
+    """box_cell is the box-face cell size relative to the box's longest side: coarser cells put
+    fewer vertices on the domain boundary; a value outside (0, 1] is refused before building."""
+    v, f = _tri()
+    dom = np.array([[-3.0, -3.0, -3.0], [3.0, 3.0, 3.0]])
+
+    def boundary_vertices(m):
+        p = np.asarray(m.points)
+        return int(np.isclose(np.abs(p), 3.0).any(axis=1).sum())
+
+    fine = dt.tetrahedralize((v, f), backend="tetgen", domain=dom, cache=False, box_cell=0.125)
+    coarse = dt.tetrahedralize((v, f), backend="tetgen", domain=dom, cache=False, box_cell=0.5)
+    # 8 x 8 cells per face (9^3 - 7^3 = 386 grid vertices) against 2 x 2 (3^3 - 1 = 26)
+    assert boundary_vertices(fine) >= 386 > 26 == boundary_vertices(coarse)
+    for bad in (0.0, -0.1, 1.5, float("nan")):
+        with pytest.raises(dt.InputError, match="box_cell"):
+            dt.tetrahedralize((v, f), backend="tetgen", domain=dom, cache_dir=tmp_path,
+                              box_cell=bad)
+    assert not list(tmp_path.iterdir())
+
+
 def test_missing_file_and_bad_type():
     with pytest.raises(dt.InputError, match="no shipped mesh"):
         dt.tetrahedralize("no_such_mesh.off")
