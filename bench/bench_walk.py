@@ -9,7 +9,9 @@ render()'s 16x16 tile order) and Embree's trace of the same rays in the same ord
 and with all threads.  Reported per configuration: tets visited per ray (all rays, and rays that
 hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
 repeat, the figure least disturbed by other processes on a shared machine), rays per second and
-the walk / Embree trace-time ratio (medians).  The load average is printed before and after: on
+the walk / Embree trace-time ratio (medians).  Tets per ray are also reported without the
+early exit beyond the constrained faces' box (every miss walked to the domain boundary, as in
+the seed paper).  The load average is printed before and after: on
 a loaded machine every figure is pessimistic.  Also checks the full image against Embree
 (hit/miss agreement, float64 depth on the faces both report) and reports what float32 costs in
 depth.
@@ -79,9 +81,12 @@ def main(argv=None):
     orig = np.ascontiguousarray(o)
     tmax = np.full(n, np.inf)
 
-    def walk(prec):
+    culls = {p: trace.cull_masks(topo, pts[p]) for p in trace.PRECISIONS}  # once per frame
+
+    def walk(prec, cull=None):
         return trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
-                                     trace.DEFAULT_STEP_CAP)
+                                     trace.DEFAULT_STEP_CAP,
+                                     cull=culls[prec] if cull is None else cull)
 
     es = EmbreeScene(mesh.points, mesh.surface_faces) if embree_ok else None
     es_fast = EmbreeScene(mesh.points, mesh.surface_faces, robust=False) if embree_ok else None
@@ -134,7 +139,12 @@ def main(argv=None):
     r64 = results[(last, "float64")][1]
     r32 = results[(last, "float32")][1]
     st = r64["status"]
-    print(f"\nlost rays: {int((st == 3).sum())}, step-cap hits: {int((st == 2).sum())}, "
+    full = walk("float64", cull=False)  # every miss walked to the domain boundary
+    same = np.array_equal(full["face"], r64["face"]) and np.array_equal(full["t"], r64["t"])
+    print(f"\nwithout the early exit beyond the surfaces' box (as in the seed paper): "
+          f"{full['steps'].mean():.1f} tets per ray (with it: {r64['steps'].mean():.1f}); "
+          f"same faces and depths: {same}")
+    print(f"lost rays: {int((st == 3).sum())}, step-cap hits: {int((st == 2).sum())}, "
           f"start searches: {r64['searched']}; hit fraction {np.mean(r64['face'] >= 0):.3f}")
     if es is not None:
         te, fe = es.intersect(o, d)  # Embree's face, t recomputed in float64 on that face
