@@ -296,6 +296,21 @@ def _take(origins, idx):
     return np.ascontiguousarray(origins[idx])
 
 
+def _no_cull(topo) -> np.ndarray:
+    """All-zero masks (no early exit), one shared array per topology (never written)."""
+    z = getattr(topo, "_zero_masks", None)
+    if z is None:
+        z = np.zeros(4 * topo.n_tets, np.uint8)
+        topo._zero_masks = z
+    return z
+
+
+def _auto_cull(topo, pts, n_rays):
+    """The early-exit masks when the rays can repay their cost (a pass over the tets, about
+    2 ms for 300,000), otherwise none: a handful of rays on a big mesh walks to the end."""
+    return cull_masks(topo, pts) if 16 * n_rays >= topo.n_tets else _no_cull(topo)
+
+
 def cull_masks(topo, pts) -> np.ndarray:
     """(4 m,) uint8 early-exit masks per tet and local face for these points (layout order).
 
@@ -318,9 +333,9 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
     if cull is None:
-        cull = cull_masks(topo, pts)
+        cull = _auto_cull(topo, pts, n)
     elif cull is False:
-        cull = np.zeros(4 * topo.n_tets, np.uint8)
+        cull = _no_cull(topo)
     if start_face is None:
         start_face = np.full(n, -1, np.int8)
     if ignore_tri is None:
@@ -422,7 +437,7 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
     surface at the origin).
     """
     if cull is None:
-        cull = cull_masks(topo, pts)
+        cull = _auto_cull(topo, pts, len(dirs))
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                         start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull)
     passed = 0
