@@ -331,10 +331,8 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
     minratio = float(options.get("minratio", TETGEN_MINRATIO))
     mindihedral = float(options.get("mindihedral", TETGEN_MINDIHEDRAL))
     switches = options.get("switches")
-    max_edge = options.get("max_edge")
-    vol = "" if max_edge is None else f"a{float(max_edge) ** 3 / (6 * 2 ** 0.5):.6g}"
     if switches is None:
-        switches = f"pq{minratio:g}/{mindihedral:g}{vol}YQ" if quality else "pYQ"
+        switches = f"pq{minratio:g}/{mindihedral:g}YQ" if quality else "pYQ"
     for s in surfaces:
         if not s.closed:
             raise InputError(f"surface {s.name!r} is open or inconsistently oriented; the tetgen "
@@ -528,6 +526,18 @@ def _cache_load(path: Path, key: str):
 
 
 # --------------------------------------------------------------------------- public
+_TETGEN_OPTIONS = {"minratio", "mindihedral", "switches", "box_cell", "smooth_passes"}
+_FTETWILD_OPTIONS = set(FTETWILD_DEFAULTS) | {"num_threads"}
+_COMMON_OPTIONS = {"timeout", "repair"}
+#: The keyword options each backend reads (anything else is refused: a misspelt option must
+#: not be ignored silently).
+BUILD_OPTIONS = {
+    "tetgen": _TETGEN_OPTIONS | _COMMON_OPTIONS,
+    "ftetwild": _FTETWILD_OPTIONS | _COMMON_OPTIONS,
+    "auto": _TETGEN_OPTIONS | _FTETWILD_OPTIONS | _COMMON_OPTIONS,
+}
+
+
 def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: bool = True,
                    cache: bool = True, cache_dir=None, progress: bool | None = None,
                    isolate: bool = True, **options) -> TetMesh:
@@ -553,15 +563,18 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     isolate : bool
         Run the native mesher in a child process so a crash cannot kill the caller.
     **options
-        tetgen: ``minratio``, ``mindihedral``, ``switches``, ``box_cell`` (the domain box faces
+        tetgen: ``minratio``, ``mindihedral``, ``switches``, ``smooth_passes`` (default
+        ``TETGEN_SMOOTH_PASSES``), ``box_cell`` (the domain box faces
         are pre-divided into cells of this fraction of the box's longest side, default
         ``BOX_CELL_REL`` = 0.125; larger cells mean fewer tets per ray in empty space but
         larger tets there, which invert sooner under strong fields). ftetwild: ``epsilon`` (envelope,
         relative to the surfaces' bbox diagonal), ``edge_length`` (target, relative likewise),
         ``optimize``, ``num_opt_iter``, ``stop_energy``, ``coarsen``, ``simplify``,
         ``num_threads``, ``max_triangles`` (quadric pre-decimation of larger inputs, default
-        12,000; None = off; see :func:`decimate_surfaces`). auto: ``repair`` (default True). Any backend: ``timeout`` (seconds per
-        mesher run; a run past it is killed and reported as a BackendError).
+        12,000; None = off; see :func:`decimate_surfaces`), ``num_threads``. auto: all of these
+        and ``repair`` (default True). Any backend: ``timeout`` (seconds per mesher run; a run
+        past it is killed and reported as a BackendError). Any other name raises an
+        InputError (``BUILD_OPTIONS`` lists them per backend).
 
     Returns
     -------
@@ -582,6 +595,11 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     if backend == "tetgen" and not has_tetgen():
         raise InputError("backend='tetgen' needs the optional TetGen package: "
                          "pip install 'deformtet[tetgen]' (or use backend='ftetwild')")
+    known = BUILD_OPTIONS[backend]
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise InputError(f"unknown build option(s) {unknown} for backend={backend!r}; the "
+                         f"options are {sorted(known)} (see the tetrahedralize docstring)")
     repair = bool(options.pop("repair", backend == "auto"))
     timeout = options.pop("timeout", None)
     from .robust import prepare_surfaces

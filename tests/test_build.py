@@ -171,6 +171,11 @@ def test_box_cell_sets_the_domain_box_division(tmp_path):
     coarse = dt.tetrahedralize((v, f), backend="tetgen", domain=dom, cache=False, box_cell=0.5)
     # 8 x 8 cells per face (9^3 - 7^3 = 386 grid vertices) against 2 x 2 (3^3 - 1 = 26)
     assert boundary_vertices(fine) >= 386 > 26 == boundary_vertices(coarse)
+    with pytest.raises(dt.InputError, match=r"unknown build option.*box_cel"):
+        dt.tetrahedralize((v, f), backend="tetgen", domain=dom, cache_dir=tmp_path,
+                          box_cel=0.5)  # misspelt: refused, not ignored
+    with pytest.raises(dt.InputError, match="unknown build option"):
+        dt.tetrahedralize((v, f), backend="ftetwild", cache_dir=tmp_path, minratio=1.5)
     for bad in (0.0, -0.1, 1.5, float("nan")):
         with pytest.raises(dt.InputError, match="box_cell"):
             dt.tetrahedralize((v, f), backend="tetgen", domain=dom, cache_dir=tmp_path,
