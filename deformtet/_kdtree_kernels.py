@@ -265,8 +265,7 @@ def _clip_bbox(ax, ay, az, bx, by, bz, cx, cy, cz, l0, l1, l2, h0, h1, h2, eps, 
 def _sweep_axis(pos, code, s, n, ntri, lo_k, hi_k, e1, e2, inv_sa, kt, ki, lam):
     """Evaluate every candidate plane of one axis from its position-sorted events (Wald and
     Havran 2006, Algorithm 3; evaluated at the last event of each group of equal position).
-    Returns (best cost, plane, planar triangles go left). Same logic as inlined in
-    ``_sweep_core``."""
+    Returns (best cost, plane, planar triangles go left)."""
     best = np.inf
     best_p = 0.0
     best_left = True
@@ -529,48 +528,19 @@ def _sweep_core(tv, tb, rec_tri, rec_box, voxel, depth0, inv_root, clip, kt, ki,
                 a2 = a1 + 1 if a1 < 2 else 0
                 e1 = ts_v[sp, 3 + a1] - ts_v[sp, a1]
                 e2 = ts_v[sp, 3 + a2] - ts_v[sp, a2]
-                if hi_a <= lo_a:
-                    continue
                 i = off
                 if a >= 1:
                     i += c0
                 if a == 2:
                     i += c1
-                e = i + (c0 if a == 0 else (c1 if a == 1 else c2))
-                # candidates are evaluated at the last event of each group of equal position,
-                # so the loop is nearly branch-free (the order of types inside a group is free)
-                nl = 0
-                nr = ntri
-                pe = 0
-                pp = 0
-                ps = 0
-                for q in range(i, e):
-                    ty = ecode[q] & 3
-                    pe += ty == _END
-                    pp += ty == _PLANAR
-                    ps += ty == _START
-                    pa = epos[q]
-                    if q + 1 < e and epos[q + 1] == pa:
-                        continue
-                    nr -= pp + pe
-                    if lo_a < pa and pa < hi_a:
-                        cl = _sah(lo_a, hi_a, e1, e2, pa, nl + pp, nr, inv_sa, kt, ki, lam)
-                        if cl < best:
-                            best = cl
-                            k = a
-                            p = pa
-                            pleft = True
-                        if pp > 0:
-                            cr = _sah(lo_a, hi_a, e1, e2, pa, nl, nr + pp, inv_sa, kt, ki, lam)
-                            if cr < best and cr < cl:
-                                best = cr
-                                k = a
-                                p = pa
-                                pleft = False
-                    nl += ps + pp
-                    pe = 0
-                    pp = 0
-                    ps = 0
+                cnt = c0 if a == 0 else (c1 if a == 1 else c2)
+                cst, pa, lf = _sweep_axis(epos, ecode, i, cnt, ntri, lo_a, hi_a, e1, e2, inv_sa,
+                                          kt, ki, lam)
+                if cst < best:
+                    best = cst
+                    k = a
+                    p = pa
+                    pleft = lf
         elif ntri > 0 and depth >= max_depth:
             n_capped += 1
         if k < 0 or best >= ki * ntri:
