@@ -1,4 +1,5 @@
-"""Per-pixel shading kernels (private; flat arrays): normals, light directions, Lambert.
+"""Per-pixel kernels (private; flat arrays): camera directions, normals, light directions, the
+lit mask, shadow-ray starts, hit points and Lambert shading.
 
 One pass per quantity over all pixels in ``prange``, instead of numpy expressions that each
 allocate and sweep the (r, 3) arrays: at 512 x 512 the numpy version cost about 50 ms of a

@@ -420,9 +420,9 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
     the face code ``4 * tet + face``) and rmask (the ray's) are the early-exit masks
     (``_cull_masks``, ``_ray_cull_mask``): a ray entering a tet through a face with
     ``TM & rmask`` is beyond a plane of the constrained faces' box that it moves away from, so
-    nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-    Y2) where (i0, i1, i2) is the last exit face in the outward order of ``tet`` with its
-    projected coordinates.
+    nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0,
+    i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the outward order of
+    ``tet`` with its projected coordinates.
     """
     exact32 = _is_f32(P)  # compile-time constant
     # carried face (i0, i1, i2): the exit face of tet ut in its outward order

@@ -564,17 +564,19 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
         Run the native mesher in a child process so a crash cannot kill the caller.
     **options
         tetgen: ``minratio``, ``mindihedral``, ``switches``, ``smooth_passes`` (default
-        ``TETGEN_SMOOTH_PASSES``), ``box_cell`` (the domain box faces
-        are pre-divided into cells of this fraction of the box's longest side, default
-        ``BOX_CELL_REL`` = 0.125; larger cells mean fewer tets per ray in empty space but
-        larger tets there, which invert sooner under strong fields). ftetwild: ``epsilon`` (envelope,
-        relative to the surfaces' bbox diagonal), ``edge_length`` (target, relative likewise),
-        ``optimize``, ``num_opt_iter``, ``stop_energy``, ``coarsen``, ``simplify``,
-        ``num_threads``, ``max_triangles`` (quadric pre-decimation of larger inputs, default
-        12,000; None = off; see :func:`decimate_surfaces`), ``num_threads``. auto: all of these
-        and ``repair`` (default True). Any backend: ``timeout`` (seconds per mesher run; a run
-        past it is killed and reported as a BackendError). Any other name raises an
-        InputError (``BUILD_OPTIONS`` lists them per backend).
+        ``TETGEN_SMOOTH_PASSES``), ``box_cell`` (the domain box faces are pre-divided into cells
+        of this fraction of the box's longest side, default ``BOX_CELL_REL`` = 0.125; larger
+        cells mean fewer tets per ray in empty space but larger tets there, which invert sooner
+        under strong fields).
+        ftetwild: ``epsilon`` (envelope, relative to the surfaces' bbox diagonal),
+        ``edge_length`` (target, relative likewise), ``optimize``, ``num_opt_iter``,
+        ``stop_energy``, ``coarsen``, ``simplify``, ``num_threads``, ``max_triangles``
+        (quadric pre-decimation of larger inputs, default 12,000; None = off; see
+        :func:`decimate_surfaces`).
+        auto: all of these and ``repair`` (default True).
+        Any backend: ``timeout`` (seconds per mesher run; a run past it is killed and reported
+        as a BackendError). Any other name raises an InputError (``BUILD_OPTIONS`` lists them
+        per backend).
 
     Returns
     -------

@@ -321,10 +321,11 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         timings["locate"] = time.perf_counter() - t0
         start = np.full(n, eye_l[0], dtype=np.int64)
         cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' box, per frame
+        order = np.array(tile_order(h, w))  # a writable copy: the kernel takes plain arrays
         # one shared origin; rays traced in tile order, results in pixel order
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, seq=np.array(tile_order(h, w)), cull=cull)
+            dirs, start, np.full(n, np.inf), cap, seq=order, cull=cull)
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
@@ -358,7 +359,6 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     if shadows:
         visible = np.ones(n, dtype=bool)
         if accelerator is None:
-            order = tile_order(h, w)
             idx = order[lit[order]]  # lit pixels in tile order: neighbours walk the same tets
         else:
             idx = np.flatnonzero(lit)
