@@ -10,9 +10,10 @@ and with all threads.  Reported per configuration: tets visited per ray (all ray
 hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
 repeat, the figure least disturbed by other processes on a shared machine), rays per second and
 the walk / Embree trace-time ratio (medians).  Tets per ray are also reported without the
-early exit beyond the constrained faces' box (every miss walked to the domain boundary, as in
-the seed paper).  The load average is printed before and after: on
-a loaded machine every figure is pessimistic.  Also checks the full image against Embree
+k-DOP ray cull and the early exit beyond the constrained faces' box (every miss walked to the
+domain boundary, as in the seed paper), and how many rays the k-DOP cull decides without a
+walk.  The load average is printed before and after: on a loaded machine every figure is
+pessimistic.  Also checks the full image against Embree
 (hit/miss agreement, float64 depth on the faces both report) and reports what float32 costs in
 depth.
 """
@@ -81,12 +82,21 @@ def main(argv=None):
     orig = np.ascontiguousarray(o)
     tmax = np.full(n, np.inf)
 
-    culls = {p: trace.cull_masks(topo, pts[p]) for p in trace.PRECISIONS}  # once per frame
+    # per frame, outside the timed trace: the early-exit masks and the k-DOP of the surfaces
+    for _ in range(2):  # the second pass is timed (the first compiles)
+        t_prep = time.perf_counter()
+        culls = {p: trace.cull_masks(topo, pts[p]) for p in trace.PRECISIONS}
+        t_masks = (time.perf_counter() - t_prep) / 2
+        t_prep = time.perf_counter()
+        hulls = {p: trace.kdop_bounds(topo, pts[p], p, cam.eye[None, :])
+                 for p in trace.PRECISIONS}
+        t_hull = (time.perf_counter() - t_prep) / 2
 
     def walk(prec, cull=None):
         return trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
                                      trace.DEFAULT_STEP_CAP,
-                                     cull=culls[prec] if cull is None else cull)
+                                     cull=culls[prec] if cull is None else cull,
+                                     hull=hulls[prec])
 
     es = EmbreeScene(mesh.points, mesh.surface_faces) if embree_ok else None
     es_fast = EmbreeScene(mesh.points, mesh.surface_faces, robust=False) if embree_ok else None
@@ -141,9 +151,14 @@ def main(argv=None):
     st = r64["status"]
     full = walk("float64", cull=False)  # every miss walked to the domain boundary
     same = np.array_equal(full["face"], r64["face"]) and np.array_equal(full["t"], r64["t"])
-    print(f"\nwithout the early exit beyond the surfaces' box (as in the seed paper): "
-          f"{full['steps'].mean():.1f} tets per ray (with it: {r64['steps'].mean():.1f}); "
-          f"same faces and depths: {same}")
+    print(f"\nwithout the k-DOP cull and the early exit beyond the surfaces' box (every ray "
+          f"walked to its end, as in the seed paper): {full['steps'].mean():.1f} tets per ray "
+          f"(with them: {r64['steps'].mean():.1f}); same faces and depths: {same}")
+    walked = r64["steps"] > 0
+    print(f"k-DOP cull: {r64['culled']} of {n} rays ({r64['culled'] / n * 100:.1f}%) decided "
+          f"without a walk; walked rays visit {r64['steps'][walked].mean():.1f} tets; per frame "
+          f"the k-DOP takes {t_hull * 1e3:.2f} ms and the early-exit masks {t_masks * 1e3:.2f} ms "
+          f"(not in the trace times)")
     print(f"lost rays: {int((st == 3).sum())}, step-cap hits: {int((st == 2).sum())}, "
           f"start searches: {r64['searched']}; hit fraction {np.mean(r64['face'] >= 0):.3f}")
     if es is not None:

@@ -400,6 +400,151 @@ def _start_search(R, NB, pts, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz, exact32
     return best, best_f
 
 
+# ----------------------------------------------------------------------------- k-DOP ray cull
+# A ray whose forward half-line misses a convex bound of the constrained faces hits none of them.
+# The bound is the 26-plane k-DOP of their vertices (Klosowski, Held, Mitchell, Sowizral and
+# Zikan, "Efficient collision detection using bounding volume hierarchies of k-DOPs", IEEE TVCG
+# 4(1), 1998): the slabs lo_p <= n_p . x <= hi_p for the 13 directions below, all with entries
+# in {-1, 0, 1}, so n_p . x costs at most two additions.  The test is conservative: the slabs are
+# widened by a margin far above every rounding involved (``_kdop_bounds``), a slab the ray is
+# nearly parallel to is skipped, and a ray is only culled when the slab intervals are disjoint.
+# Culled rays are therefore rays whose true line stays far (relative to the walk's rounding)
+# from every constrained face, for which the walk would report a miss too.
+N_KDOP = 13
+_KDOP_DIRS = np.array(((1, 0, 0), (0, 1, 0), (0, 0, 1),
+                       (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1),
+                       (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1)),
+                      dtype=np.float64)
+#: a diagonal slab is skipped when |n . d| <= this times |d|_1 (its computed n . d then has a
+#: relative error above 2^-40, see ``_kdop_miss``)
+_KDOP_PARALLEL = 2.0**-12
+
+
+@nb.njit(**_JIT)
+def _kdop_dot(p, x, y, z):
+    """n_p . (x, y, z) for the direction p of ``_KDOP_DIRS`` (at most two roundings)."""
+    if p == 0:
+        return x
+    if p == 1:
+        return y
+    if p == 2:
+        return z
+    if p == 3:
+        return (x + y) + z
+    if p == 4:
+        return (x + y) - z
+    if p == 5:
+        return (x - y) + z
+    if p == 6:
+        return (y + z) - x
+    if p == 7:
+        return x + y
+    if p == 8:
+        return x - y
+    if p == 9:
+        return x + z
+    if p == 10:
+        return x - z
+    if p == 11:
+        return y + z
+    return y - z
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _kdop_bounds(pts, sv, rel_margin, origin_scale, out):
+    """out[:13] = lo_p - m, out[13:] = hi_p + m over the points sv (layout ids).
+
+    m = rel_margin * max(S, origin_scale) with S = max |x| + |y| + |z| over those points: every
+    n_p . x is computed with an absolute error of at most 2^-52 S, far below m.
+    """
+    S = 0.0
+    for p in range(N_KDOP):
+        out[p] = np.inf
+        out[N_KDOP + p] = -np.inf
+    for q in range(len(sv)):
+        v = sv[q]
+        x = np.float64(pts[v, 0])
+        y = np.float64(pts[v, 1])
+        z = np.float64(pts[v, 2])
+        S = max(S, abs(x) + abs(y) + abs(z))
+        for p in range(N_KDOP):
+            w = _kdop_dot(p, x, y, z)
+            out[p] = min(out[p], w)
+            out[N_KDOP + p] = max(out[N_KDOP + p], w)
+    m = rel_margin * max(S, origin_scale)
+    for p in range(N_KDOP):
+        out[p] -= m
+        out[N_KDOP + p] += m
+
+
+@nb.njit(**_JIT)
+def _kdop_offsets(ox, oy, oz, KD, AB):
+    """AB[p] = lo_p - n_p . o and AB[13 + p] = hi_p - n_p . o: the k-DOP seen from origin o
+    (computed once per distinct origin)."""
+    for p in range(N_KDOP):
+        on = _kdop_dot(p, ox, oy, oz)
+        AB[p] = KD[p] - on
+        AB[N_KDOP + p] = KD[N_KDOP + p] - on
+
+
+@nb.njit(**_JIT)
+def _kdop_exact_zero(p, x, y, z):
+    """Given fl(n_p . (x, y, z)) == 0: whether n_p . (x, y, z) is exactly 0.  A sum of two
+    floats rounds to 0 only when it is 0; for three terms, when the first sum is exact."""
+    if p < 3 or p >= 7:
+        return True
+    a = x if p != 6 else y
+    b = (y if p == 3 or p == 4 else -y) if p != 6 else z
+    _, e = _two_sum(a, b)
+    return e == 0.0
+
+
+@nb.njit(**_JIT)
+def _kdop_miss(dx, dy, dz, AB):
+    """True when the half-line o + t d (t >= 0) certainly misses the widened k-DOP; AB is that
+    k-DOP seen from o (``_kdop_offsets``).
+
+    Per slab, the interval of t inside it is intersected with [0, inf).  Why a cull is safe:
+    for an axis slab n . d is exact; for a diagonal one it is used only when |fl(n . d)| >
+    2^-12 |d|_1, so its relative error is below 2^-40.  Every computed interval end is then
+    within a relative 2^-39 (plus 2^-52 |o|_1 / |n . d| from n . o) of the true one, while a
+    ray that meets the unwidened k-DOP at t* lies inside each widened slab over
+    [t* - m / |n . d|, t* + m / |n . d|]; with m >= 2^-30 max(S, |o|_1) the errors are below a
+    hundredth of that, so such a ray is never culled.  A slab skipped as near-parallel only
+    enlarges the bound.  An exactly parallel slab (n . d == 0, which a computed 0 proves for
+    sums of two floats, and for three when the first sum is exact) is a plain inside test.
+    Cost: the 13 divisions bound it (about 20 ns per ray that is not culled).
+    """
+    te = 0.0
+    tx = np.inf
+    lim = _KDOP_PARALLEL * (abs(dx) + abs(dy) + abs(dz))
+    for p in range(N_KDOP):
+        dn = _kdop_dot(p, dx, dy, dz)
+        a = AB[p]
+        b = AB[N_KDOP + p]
+        if dn == 0.0 and _kdop_exact_zero(p, dx, dy, dz):
+            if a > 0.0 or b < 0.0:
+                return True  # exactly parallel to the slab and outside it
+            continue
+        if p < 3:
+            if abs(dn) < 1e-200:
+                continue
+        elif abs(dn) <= lim:
+            continue
+        inv = 1.0 / dn
+        ta = a * inv
+        tb = b * inv
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > te:
+            te = ta
+        if tb < tx:
+            tx = tb
+        if te > tx:
+            return True
+    return False
+
+
 # ----------------------------------------------------------------------------- the walk
 _U0 = np.uint64(0)
 _U1 = np.uint64(1)
@@ -508,10 +653,27 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
 
 
 @nb.njit(**_JIT)
+def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status, out_tet,
+                  out_lface, out_bary, out_vid):
+    """Outputs of ray i that ends without walking (culled, lost at its start, or starting
+    beyond the box): no hit face, zero barycentrics and vertex ids."""
+    out_t[i] = np.inf
+    out_face[i] = -1
+    out_steps[i] = steps
+    out_status[i] = status
+    out_tet[i] = tet
+    out_lface[i] = -1
+    for q in range(3):
+        out_bary[i, q] = 0.0
+        out_vid[i, q] = 0
+
+
+@nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                 step_cap, seq, TM, lo, hi, out_t, out_face, out_steps, out_status, out_tet,
-                 out_lface, out_bary, out_vid):
-    """Rays seq[lo:hi], one after another (see ``_trace_rays``).
+                 step_cap, seq, TM, KD, lo, hi, out_t, out_face, out_steps, out_status,
+                 out_tet, out_lface, out_bary, out_vid):
+    """Rays seq[lo:hi], one after another (see ``_trace_rays``).  Returns (start searches,
+    rays culled by the k-DOP).
 
     Flat views with unsigned indices in the hot loop: no negative-index wraparound, shifts
     instead of stride multiplies.
@@ -520,7 +682,12 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     P = pts2.ravel()
     exact32 = _is_f32(pts2)  # compile-time: float32 points take the filter-free exact path
     searched = 0
+    culled = 0
+    use_kd = KD.shape[0] == 2 * N_KDOP
     shared = origins.shape[0] == 1  # one origin for every ray (a pinhole camera)
+    AB = np.empty(2 * N_KDOP)
+    if use_kd and shared:
+        _kdop_offsets(origins[0, 0], origins[0, 1], origins[0, 2], KD, AB)
     for ii in range(lo, hi):
         i = seq[ii]
         io = 0 if shared else i
@@ -536,6 +703,14 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         ukz = np.uint64(kz)
         t0 = np.int64(start[i])
         ef = np.int64(start_face[i])
+        # a ray starting on a face (ef >= 0) starts on the surface, inside the k-DOP
+        if use_kd and ef < 0 and not shared:
+            _kdop_offsets(ox, oy, oz, KD, AB)
+        if use_kd and ef < 0 and _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2], AB):
+            culled += 1
+            _end_unwalked(i, ST_MISS, 0, t0, out_t, out_face, out_steps, out_status, out_tet,
+                          out_lface, out_bary, out_vid)
+            continue
 
         # ---- start: the exit face of the origin's tet (or of the face the ray starts on)
         rb = np.uint64(t0) * _U8
@@ -571,12 +746,8 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         elif TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
             done = ST_MISS
         if done >= 0:
-            out_t[i] = np.inf
-            out_face[i] = -1
-            out_steps[i] = 1
-            out_status[i] = done
-            out_tet[i] = t
-            out_lface[i] = -1
+            _end_unwalked(i, done, 1, t, out_t, out_face, out_steps, out_status, out_tet,
+                          out_lface, out_bary, out_vid)
             continue
         (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
          Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, np.uint64(t),
@@ -605,37 +776,41 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         out_vid[i, 0] = np.int64(i0)
         out_vid[i, 1] = np.int64(i1)
         out_vid[i, 2] = np.int64(i2)
-    return searched
+    return searched, culled
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, seq, TM, out_t, out_face, out_steps, out_status, out_tet, out_lface,
-                out_bary, out_vid):
+                step_cap, seq, TM, KD, out_t, out_face, out_steps, out_status, out_tet,
+                out_lface, out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
     origins (n, 3), or (1, 3): one origin shared by all rays.  seq (n,): the order in which the
     rays are traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
     TM (4 m,) uint8: early-exit masks per tet and local face (``_cull_masks``; all zero walks
-    every ray to its end).
+    every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces
+    (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
+    as a miss after 0 steps.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
     misses.  out_tet / out_lface: tet and local face of the last exit (the hit face);
     out_bary / out_vid: barycentrics and vertex ids of the hit face in that tet's outward order.
-    Returns the number of start searches.
+    Returns (start searches, rays culled by the k-DOP).
     """
     n = dirs.shape[0]
     nchunk = (n + _CHUNK - 1) // _CHUNK
     searched = np.zeros(nchunk, np.int64)
+    culled = np.zeros(nchunk, np.int64)
     for c in prange(nchunk):
         lo = c * _CHUNK
         hi = min(n, lo + _CHUNK)
-        searched[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start, start_face,
-                                   ignore_tri, t_max, step_cap, seq, TM, lo, hi, out_t, out_face,
-                                   out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
-    return searched.sum()
+        searched[c], culled[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start,
+                                              start_face, ignore_tri, t_max, step_cap, seq, TM,
+                                              KD, lo, hi, out_t, out_face, out_steps, out_status,
+                                              out_tet, out_lface, out_bary, out_vid)
+    return searched.sum(), culled.sum()
 
 
 # ----------------------------------------------------------------------------- early exit

@@ -141,7 +141,9 @@ class RenderResult:
         ``precision_used`` (``"float64"`` when float32 was asked for but the frame failed
         :func:`deformtet.trace.check_float32`; ``"accelerator"`` with an accelerator),
         ``precision_reason`` (why, or ''), ``origin_on_surface`` (primary rays continued past
-        a surface triangle through the eye).
+        a surface triangle through the eye), ``kdop_culled`` (primary rays missing the k-DOP
+        bound of the surfaces: misses with 0 tets visited, see
+        :func:`deformtet.trace.kdop_bounds`).
     eye_tet : int or None
         Mesh tet containing the eye (walk only): pass it as ``start_tet`` next frame.
     """
@@ -303,7 +305,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                 "shadow_step_cap_hits": 0, "start_searches": 0, "shadow_rays": 0,
                 "shadow_steps": 0, "float32_retried": 0,
                 "precision_used": precision if accelerator is None else "accelerator",
-                "precision_reason": "", "origin_on_surface": 0}
+                "precision_reason": "", "origin_on_surface": 0, "kdop_culled": 0}
     eye_tet = None
     cap = _trace.DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
 
@@ -333,6 +335,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         counters["primary_lost"] = int((st == ST_LOST).sum())
         counters["primary_step_cap_hits"] = int((st == ST_CAP).sum())
         counters["start_searches"] = r["searched"]
+        counters["kdop_culled"] = r["culled"]
         t, face, steps = r["t"], r["face"], r["steps"]
         hit = face >= 0
         # hit points from the walk's barycentrics (inside the hit triangle)
@@ -375,7 +378,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                 sr, sretried, _ = _trace._trace_rays_full(
                     topo, pts64, pts, used, bool(fallback), so, sd, r["tet"][idx], sdist, cap,
                     start_face=r["lface"][idx].astype(np.int8), ignore_tri=face[idx],
-                    pass_origin=False, cull=cull)
+                    pass_origin=False, cull=cull, hull=False)
                 counters["float32_retried"] += sretried
                 timings["shadow"] = sr["seconds"]
                 sst = sr["status"]

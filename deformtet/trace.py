@@ -36,6 +36,11 @@ PRECISIONS = ("float64", "float32")
 #: is traced in float64 (see ``docs/walk.md``, "float32 and its fallback").
 F32_MAX_ROUNDING_REL = 2.0**-20
 
+#: Widening of the k-DOP ray cull's slabs, relative to the scene's coordinate scale (see
+#: ``kdop_bounds``): 2^-30 (about 1e-9) in float64, 2^-16 (about 1.5e-5) in float32, far above
+#: the walk's rounding in either precision and far below anything that changes which rays cull.
+KDOP_MARGIN = {"float64": 2.0**-30, "float32": 2.0**-16}
+
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
 # the tets array, so they share the layout
 _TOPOLOGY_CACHE: dict = {}
@@ -256,11 +261,14 @@ class TraceResult(tuple):
     origin_on_surface : int
         Rays whose origin lies exactly on the first surface triangle they reached (a hit at
         t = 0); hits need t > 0, so they were continued past it.
+    culled : int
+        Rays whose half-line misses the k-DOP bound of the constrained faces: misses decided
+        before any walk (0 tets visited; see ``kdop_bounds``).
     """
 
     def __new__(cls, t, face, steps, *, lost=0, step_cap_hits=0, start_searches=0, seconds=0.0,
                 status=None, retried=0, precision_used="float64", precision_reason="",
-                origin_on_surface=0):
+                origin_on_surface=0, culled=0):
         self = super().__new__(cls, (t, face, steps))
         self.lost = int(lost)
         self.step_cap_hits = int(step_cap_hits)
@@ -271,6 +279,7 @@ class TraceResult(tuple):
         self.precision_used = str(precision_used)
         self.precision_reason = str(precision_reason)
         self.origin_on_surface = int(origin_on_surface)
+        self.culled = int(culled)
         return self
 
     t = property(lambda self: self[0])
@@ -324,14 +333,44 @@ def cull_masks(topo, pts) -> np.ndarray:
     return out
 
 
+def kdop_bounds(topo, pts, precision, origins) -> np.ndarray:
+    """(26,) float64: the widened 26-plane k-DOP of the constrained faces (layout points pts),
+    for the k-DOP ray cull of ``_walk_kernels._trace_rays``; empty when there is no constrained
+    face.
+
+    The slabs are widened by ``KDOP_MARGIN[precision]`` times the larger of the largest
+    ``|x| + |y| + |z|`` over the constrained vertices and over the ray origins: far above the
+    rounding of the walk's projections (2^-53 in float64, 2^-24 in float32, relative), so a
+    culled ray passes far from every constrained face.
+    """
+    if len(topo.surf_verts) == 0:
+        return np.empty(0, np.float64)
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    oscale = float(np.abs(o).sum(axis=1).max()) if len(o) else 0.0
+    out = np.empty(2 * _k.N_KDOP, np.float64)
+    _k._kdop_bounds(pts, topo.surf_verts, KDOP_MARGIN[precision], oscale, out)
+    return out
+
+
+_NO_KDOP = np.empty(0, np.float64)
+
+
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
-                    ignore_tri=None, seq=None, cull=None):
+                    ignore_tri=None, seq=None, cull=None, hull=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared); seq: tracing order or None;
     cull: the tets' early-exit masks for pts (``cull_masks``), None to compute them, False to
-    walk every ray to its end (for measurements and tests)."""
+    walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
+    hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
+    no k-DOP cull."""
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
+    if cull is False:
+        hull = False
+    if hull is None:
+        hull = kdop_bounds(topo, pts, precision, origins)
+    elif hull is False:
+        hull = _NO_KDOP
     if cull is None:
         cull = _auto_cull(topo, pts, n)
     elif cull is False:
@@ -349,14 +388,14 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_bary = np.empty((n, 3), np.float64)
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
-    searched = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins, dirs,
-                              start, start_face, ignore_tri, t_max, int(step_cap), seq, cull,
-                              out_t,
-                              out_face, out_steps, out_status, out_tet, out_lface, out_bary,
-                              out_vid)
+    searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
+                                      dirs, start, start_face, ignore_tri, t_max, int(step_cap),
+                                      seq, cull, hull, out_t, out_face, out_steps, out_status,
+                                      out_tet, out_lface, out_bary, out_vid)
     sec = time.perf_counter() - t0
     return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
-                lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched), seconds=sec)
+                lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched),
+                culled=int(culled), seconds=sec)
 
 
 _RAY_KEYS = ("t", "face", "steps", "status", "tet", "lface", "bary", "vid")
@@ -370,6 +409,7 @@ def _put(r, idx, sub):
         else:
             r[key][idx] = sub[key]
     r["searched"] += sub["searched"]
+    r["culled"] += sub["culled"]
     r["seconds"] += sub["seconds"]
 
 
@@ -421,25 +461,26 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
         back = np.argmax(topo.nbr[nxt] == tet[:, None], axis=1).astype(np.int8)
         sub = _trace_prepared(topo, pts, precision, _take(origins, sel),
                               np.ascontiguousarray(dirs[sel]), nxt, t_max[sel], step_cap,
-                              start_face=back, cull=cull)
+                              start_face=back, cull=cull, hull=False)
         _put(r, sel, sub)
     return n_passed
 
 
 def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start, t_max,
                      step_cap, start_face=None, ignore_tri=None, pass_origin=True, seq=None,
-                     cull=None):
+                     cull=None, hull=None):
     """Trace, continue past surfaces at the origin, retry float32 failures in float64.
 
     origins (n, 3) or (1, 3) (one origin shared by all rays); seq: the tracing order (see
-    ``_walk_kernels._trace_rays``), None for 0..n-1; cull: early-exit masks for pts (see
-    ``_trace_prepared``).  Returns (result dict, rays retried in float64, continuations past a
+    ``_walk_kernels._trace_rays``), None for 0..n-1; cull, hull: early-exit masks and k-DOP for
+    pts (see ``_trace_prepared``).  Returns (result dict, rays retried in float64, continuations past a
     surface at the origin).
     """
     if cull is None:
         cull = _auto_cull(topo, pts, len(dirs))
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
-                        start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull)
+                        start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull,
+                        hull=hull)
     passed = 0
     if pass_origin:
         passed = _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max,
@@ -453,7 +494,8 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
                 np.ascontiguousarray(dirs[idx]), start[idx], t_max[idx], step_cap,
                 None if start_face is None else start_face[idx],
                 None if ignore_tri is None else ignore_tri[idx], pass_origin,
-                cull=False if cull is False else None)
+                cull=False if cull is False else None,
+                hull=False if (cull is False or hull is False) else None)
             _put(r, idx, sub)  # steps: the float32 attempt's are kept in the count
             retried = len(idx)
             passed += p2
@@ -607,7 +649,7 @@ def _start_tets(topo, pts64, o, start_hint=None):
 
 
 def intersect(mesh, origins, directions, *, precision="float64", t_max=None, step_cap=None,
-              start_tet=None, fallback=True) -> TraceResult:
+              start_tet=None, fallback=True, kdop=True) -> TraceResult:
     """Trace rays through the tet mesh to the first constrained face.
 
     Each distinct origin is located once (visibility walk); every ray then walks from its
@@ -634,13 +676,17 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
         trace rays that end lost or at the step cap again in float64 from their start
         (counted in ``retried``).  ``"rays"`` only retries rays; False gives the raw float32
         walk (both for measurements).
+    kdop : bool, default True
+        Decide rays whose half-line misses the k-DOP bound of the constrained faces as misses
+        without walking (``culled``; see :func:`kdop_bounds`).  False walks every ray (for
+        measurements and tests; the results are the same).
 
     Returns
     -------
     TraceResult
         ``(t (n,) float64 inf = miss, face (n,) int64 -1 = miss, steps (n,) int32)`` with
         ``lost``, ``step_cap_hits``, ``start_searches``, ``retried``, ``precision_used``,
-        ``origin_on_surface`` and ``seconds`` attributes.
+        ``origin_on_surface``, ``culled`` and ``seconds`` attributes.
     """
     precision = _check_precision(precision)
     fallback = _check_fallback(fallback)
@@ -651,12 +697,13 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
     tm = _t_max_array(t_max, len(d))
     cap = DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
     r, retried, passed = _trace_rays_full(topo, pts64, pts, used, bool(fallback), o, d, start,
-                                          tm, cap)
+                                          tm, cap, hull=None if kdop else False)
     st = r["status"]
     return TraceResult(r["t"], r["face"], r["steps"], lost=int((st == _k.ST_LOST).sum()),
                        step_cap_hits=int((st == _k.ST_CAP).sum()), start_searches=r["searched"],
                        seconds=r["seconds"], status=st, retried=retried, precision_used=used,
-                       precision_reason=reason, origin_on_surface=passed)
+                       precision_reason=reason, origin_on_surface=passed,
+                       culled=r["culled"])
 
 
 def _t_max_array(t_max, n):

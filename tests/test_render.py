@@ -112,7 +112,11 @@ def test_result_contract(scene, walk_render):
     assert r.steps.shape == (64, 64) and r.steps.dtype == np.int32
     assert r.lost == 0 and r.step_cap_hits == 0
     assert ((r.face == -1) == np.isinf(r.depth)).all()
-    assert (r.steps >= 1).all() and r.seconds > 0
+    assert r.seconds > 0
+    # rays missing the surfaces' k-DOP are decided without a walk (0 tets), every other ray walks
+    culled = r.steps == 0
+    assert culled.sum() == r.counters["kdop_culled"] > 0 and (r.face[culled] == -1).all()
+    assert (r.steps[~culled] >= 1).all()
     assert 0.2 < (r.face >= 0).mean() < 1.0
     # the reported eye tet contains the eye (exactly: no face sees it outside)
     a, b, c, dd = scene.points[scene.tets[r.eye_tet]]

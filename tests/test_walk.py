@@ -182,12 +182,20 @@ def test_kuhn_lattice_rays_watertight(kuhn_box, precision):
     lo, hi = 2.0, 4.0
     o, d = lattice_rays()
     assert len(o) > 600_000  # with both precisions, over 10^6 degenerate-rich rays
-    res = intersect(kuhn_box, o, d, precision=precision)
+    res = intersect(kuhn_box, o, d, precision=precision, kdop=False)  # every ray walked
     t, face, steps = res
     assert res.lost == 0
     assert res.step_cap_hits == 0
     assert res.start_searches > 0  # origins on vertices / edges / faces were exercised
-    assert steps.min() >= 1
+    assert steps.min() >= 1 and res.culled == 0
+    # the k-DOP cull decides many of these rays (grazing the box's edges and corners) without
+    # walking them, and changes no result
+    rc = intersect(kuhn_box, o, d, precision=precision)
+    assert rc.culled > 100_000 and (rc.steps == 0).sum() == rc.culled
+    assert rc.lost == 0 and rc.step_cap_hits == 0
+    np.testing.assert_array_equal(rc.face, face)
+    np.testing.assert_array_equal(rc.t, t)
+    assert (rc.face[rc.steps == 0] == -1).all()
     tol = 1e-12 if precision == "float64" else 1e-6
     tn, tf = slab(o, d, lo, hi)
     # every ray from inside the box hits its surface, exactly where the box says
@@ -351,7 +359,7 @@ def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     full = tr._trace_prepared(topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
                               cull=False)
     cut = tr._trace_prepared(topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
-                             cull=masks)
+                             cull=masks, hull=False)
     np.testing.assert_array_equal(cut["face"], full["face"])
     np.testing.assert_array_equal(cut["t"], full["t"])
     np.testing.assert_array_equal(cut["status"], full["status"])
@@ -364,6 +372,84 @@ def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     assert len(early) > 0
     far = o[early] + 100.0 * d[early]  # far along the ray: still outside the box on some axis
     assert ((far > hi) | (far < lo)).any(axis=1).all()
+
+
+KDOP_DIRS = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1),
+             (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1)]
+
+
+def exact_kdop(points):
+    """The 13 exact (rational) slabs (lo, hi) of the 26-plane k-DOP of points."""
+    P = [[Fraction(float(c)) for c in p] for p in points]
+    slabs = []
+    for n in KDOP_DIRS:
+        proj = [sum(ni * pi for ni, pi in zip(n, p)) for p in P]
+        slabs.append((min(proj), max(proj)))
+    return slabs
+
+
+def exact_kdop_gap(slabs, o, d, widen=Fraction(0)):
+    """Exact test of the half-line o + t d, t >= 0, against the k-DOP ``slabs`` widened by
+    ``widen``: True when it misses.  Written independently of the kernel."""
+    te, tx = Fraction(0), None
+    for n, (lo, hi) in zip(KDOP_DIRS, slabs):
+        lo, hi = lo - widen, hi + widen
+        dn = sum(ni * Fraction(float(di)) for ni, di in zip(n, d))
+        on = sum(ni * Fraction(float(oi)) for ni, oi in zip(n, o))
+        if dn == 0:
+            if not lo <= on <= hi:
+                return True
+            continue
+        a, b = (lo - on) / dn, (hi - on) / dn
+        a, b = min(a, b), max(a, b)
+        te = max(te, a)
+        tx = b if tx is None else min(tx, b)
+        if te > tx:
+            return True
+    return False
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_kdop_cull_is_conservative(precision):
+    """The k-DOP ray cull never culls a ray that meets the exact k-DOP of the constrained
+    vertices (rays aimed exactly at those vertices graze it), and does cull every ray that misses
+    it by a clear gap (against an exact rational slab test)."""
+    from deformtet import trace as tr
+
+    rng = np.random.default_rng(11)
+    pts = rng.normal(size=(40, 3)) * [3.0, 1.0, 2.0] + [10.0, -4.0, 7.0]
+    if precision == "float32":
+        pts = pts.astype(np.float32).astype(np.float64)
+    sv = np.arange(len(pts))
+    kd = np.empty(26)
+    K._kdop_bounds(pts, sv, tr.KDOP_MARGIN[precision], 60.0, kd)
+    slabs = exact_kdop(pts)
+    hits = misses = 0
+    for i in range(600):
+        o = pts.mean(axis=0) + unit(rng.normal(size=(1, 3)))[0] * rng.uniform(8, 40)
+        if i % 3 == 0:  # aimed exactly at a constrained vertex: meets the k-DOP
+            d = unit((pts[rng.integers(len(pts))] - o)[None])[0]
+        elif i % 3 == 1:  # axis- or diagonal-parallel directions (exact zeros in n . d)
+            d = unit(np.array([KDOP_DIRS[rng.integers(13)]], float)
+                     * rng.choice([-1.0, 1.0]))[0]
+        else:
+            d = unit(rng.normal(size=(1, 3)))[0]
+        ab = np.empty(26)
+        K._kdop_offsets(o[0], o[1], o[2], kd, ab)
+        culled = K._kdop_miss(d[0], d[1], d[2], ab)
+        if i % 3 == 0:
+            assert not culled, (o, d)
+        if culled:
+            assert exact_kdop_gap(slabs, o, d), (o, d)  # never a ray that meets the k-DOP
+            misses += 1
+        else:
+            # not culled: then it does not miss by a clear gap (1e-4 of the scene's scale),
+            # unless a slab it is nearly but not exactly parallel to was skipped
+            dn = np.array(KDOP_DIRS, float) @ d
+            skipped = ((dn != 0) & (np.abs(dn) <= 2.0**-12 * np.abs(d).sum())).any()
+            assert skipped or not exact_kdop_gap(slabs, o, d, widen=Fraction(1, 10**4) * 30), (o, d)
+            hits += 1
+    assert misses > 100 and hits > 150
 
 
 def test_step_cap_is_counted(sphere_scene):
