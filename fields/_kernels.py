@@ -261,17 +261,19 @@ def _mul_factor(f, f2, w, want_j):
     return f * f2
 
 
-@_kernel("void(A, i8)")
-def _clear_pairs(w, n):
-    """Zero p, grad p, Hess p, grad q, Hess q of the first n pairs."""
+@_kernel("void(A, i8, b1)")
+def _clear_pairs(w, n, want_j):
+    """Zero p, grad p, grad q and, when want_j, Hess p and Hess q of the first n pairs (the
+    Hessians are read only when want_j)."""
     for k in range(n):
         w[W_PV + k] = 0.0
         for i in range(3):
             w[W_GP + 3 * k + i] = 0.0
             w[W_GQ + 3 * k + i] = 0.0
-        for i in range(9):
-            w[W_HP + 9 * k + i] = 0.0
-            w[W_HQ + 9 * k + i] = 0.0
+        if want_j:
+            for i in range(9):
+                w[W_HP + 9 * k + i] = 0.0
+                w[W_HQ + 9 * k + i] = 0.0
 
 
 @_kernel("f8(f8, f8, f8, f8, A, b1)")
@@ -279,7 +281,8 @@ def _blend(y0, y1, y2, ri, w, want_j):
     """b(r) = 1 - S((r - ri) / (1 - ri)), r = |y|: to (return, GF, HF). C2 (quintic S)."""
     r = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
     _clear(w, W_GF, 3)
-    _clear(w, W_HF, 9)
+    if want_j:
+        _clear(w, W_HF, 9)
     if r <= ri:
         return 1.0
     if r >= 1.0:
@@ -296,7 +299,7 @@ def _tool(kind, ri, y0, y1, y2, w, want_j):
     """vFTS06 tools: one pair, p = b(|y|) p0, q."""
     if y0 * y0 + y1 * y1 + y2 * y2 >= 1.0:
         return 0
-    _clear_pairs(w, 1)
+    _clear_pairs(w, 1, want_j)
     if kind == K_TRANSLATE:      # p0 = y0, q = y1: v = e2
         w[W_PV] = y0
         w[W_GP] = 1.0
@@ -350,7 +353,7 @@ def _leveque(y0, y1, y2, w, want_j):
     u2 = y2 + 0.5
     if u0 <= 0.0 or u0 >= 1.0 or u1 <= 0.0 or u1 >= 1.0 or u2 <= 0.0 or u2 >= 1.0:
         return 0
-    _clear_pairs(w, 2)
+    _clear_pairs(w, 2, want_j)
     s0 = math.sin(_PI * u0)
     c0 = math.cos(_PI * u0)
     s1 = math.sin(_PI * u1)
@@ -378,7 +381,7 @@ def _leveque(y0, y1, y2, w, want_j):
 @_kernel("i8(f8, f8, f8, f8, f8, f8, A, b1)")
 def _abc(A, B, C, y0, y1, y2, w, want_j):
     """A = u(pi y) / pi^2 with u the ABC field (curl u = u): three pairs (A_k, y_k)."""
-    _clear_pairs(w, 3)
+    _clear_pairs(w, 3, want_j)
     z0 = _PI * y0
     z1 = _PI * y1
     z2 = _PI * y2
@@ -414,7 +417,7 @@ def _abc(A, B, C, y0, y1, y2, w, want_j):
 @_kernel("i8(f8, f8, f8, A, b1)")
 def _taylor_green(y0, y1, y2, w, want_j):
     """A = (0, 0, sin z0 sin z1 cos z2) / pi^2, z = pi y: one pair (A_2, y_2)."""
-    _clear_pairs(w, 1)
+    _clear_pairs(w, 1, want_j)
     z0 = _PI * y0
     z1 = _PI * y1
     z2 = _PI * y2
@@ -432,7 +435,7 @@ def _taylor_green(y0, y1, y2, w, want_j):
 @_kernel("i8(A, i8, f8, f8, f8, f8, A, b1)")
 def _curl_noise(data, po, y0, y1, y2, tau, w, want_j):
     """A = sum_m a_m sin(k_m . y + phase_m + omega_m tau): three pairs (A_k, y_k)."""
-    _clear_pairs(w, 3)
+    _clear_pairs(w, 3, want_j)
     nm = int(data[po])
     base = po + 1
     for m in range(nm):
@@ -478,10 +481,10 @@ def _curl_noise(data, po, y0, y1, y2, tau, w, want_j):
     return 3
 
 
-@_kernel("i8(f8, f8, A)")
-def _rotation(y0, y1, w):
+@_kernel("i8(f8, f8, A, b1)")
+def _rotation(y0, y1, w, want_j):
     """A = (0, 0, -(y0^2 + y1^2) / 2): v = e2 x y."""
-    _clear_pairs(w, 1)
+    _clear_pairs(w, 1, want_j)
     w[W_PV] = -0.5 * (y0 * y0 + y1 * y1)
     w[W_GP] = -y0
     w[W_GP + 1] = -y1
@@ -495,7 +498,7 @@ def _rotation(y0, y1, w):
 def _local(kind, data, po, y0, y1, y2, tau, want_j, w):
     """Fill the pairs of one term at local point y; return the number of pairs (0 = no effect)."""
     if kind == K_ROTATION:
-        return _rotation(y0, y1, w)
+        return _rotation(y0, y1, w, want_j)
     if kind == K_TRANSLATE or kind == K_TWIST or kind == K_BEND or kind == K_SPIN:
         return _tool(kind, data[po], y0, y1, y2, w, want_j)
     if kind == K_LEVEQUE:
@@ -527,7 +530,8 @@ def _ramp_factor(data, r, x0, x1, x2, w, want_j):
     """One ramp factor phi at world x: returns phi; gradient to GT, Hessian to HT (world)."""
     kind = int(data[r])
     _clear(w, W_GT, 3)
-    _clear(w, W_HT, 9)
+    if want_j:
+        _clear(w, W_HT, 9)
     if kind == R_BOX:
         wd = data[r + 7]
         f0, d0, dd0 = _box_axis(x0, data[r + 1], data[r + 4], wd)
@@ -585,7 +589,8 @@ def _apply_ramps(data, ro, nr, npairs, x0, x1, x2, L, f, want_j, w):
     """Multiply every pair's p by the product of the term's ramps; False if it is zero."""
     phi = 1.0
     _clear(w, W_GF, 3)
-    _clear(w, W_HF, 9)
+    if want_j:
+        _clear(w, W_HF, 9)
     for k in range(nr):
         f2 = _ramp_factor(data, ro + RAMP_SIZE * k, x0, x1, x2, w, want_j)
         phi = _mul_factor(phi, f2, w, want_j)
@@ -704,6 +709,36 @@ def eval_point(kinds, offsets, data, x0, x1, x2, t, want_j, out, w):
             _term_add(kinds, offsets, data, term, x0, x1, x2, t, c, want_j, out, w)
 
 
+@_kernel("void(Ai, Ai, A, f8, f8, f8, f8, A2, i8, A, A)")
+def _velocity_coefs(kinds, offsets, data, x0, x1, x2, t, coefs, row, out, w):
+    """Velocity only (out[0:3]) with the terms' coefficients at t given: coefs[row, term]
+    (:func:`term_coef` depends on t only, so a batch computes it once per stage time)."""
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    for term in range(len(kinds)):
+        c = coefs[row, term]
+        if c != 0.0:
+            _term_add(kinds, offsets, data, term, x0, x1, x2, t, c, False, out, w)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _rk4_coefs(kinds, offsets, data, t0, h, n_steps):
+    """(3 n_steps, m) term coefficients at the RK4 stage times t, t + h / 2, t + h of every
+    step (t = t0 + s h, the times ``_rk4_range`` evaluates at)."""
+    m = len(kinds)
+    coefs = np.empty((3 * n_steps, m))
+    hh = 0.5 * h
+    for s in range(n_steps):
+        t = t0 + s * h
+        for term in range(m):
+            o = offsets[term]
+            coefs[3 * s, term] = term_coef(data, o, t)
+            coefs[3 * s + 1, term] = term_coef(data, o, t + hh)
+            coefs[3 * s + 2, term] = term_coef(data, o, t + h)
+    return coefs
+
+
 # ---------------------------------------------------------------------------------- batches
 # Each batch operation is a range kernel (no allocation, no reference counting) driven either
 # serially or by a prange over blocks. Small batches run serially: a parallel launch costs far
@@ -743,8 +778,8 @@ def _bound_range(kinds, offsets, data, pts, ta, cmax, moving, const, bound, lo, 
         bound[i] = tot
 
 
-@_kernel("void(Ai, Ai, A, A2, f8, f8, i8, A2, i8, i8, A2, A)")
-def _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, lo, hi, k, w):
+@_kernel("void(Ai, Ai, A, A2, f8, f8, i8, A2, A2, i8, i8, A2, A)")
+def _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, coefs, out, lo, hi, k, w):
     hh = 0.5 * h
     h6 = h / 6.0
     for i in range(lo, hi):
@@ -763,7 +798,8 @@ def _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, lo, hi, k, w):
                     y1 = x1 + a * k[st - 1, 1]
                     y2 = x2 + a * k[st - 1, 2]
                     ts = t + a
-                eval_point(kinds, offsets, data, y0, y1, y2, ts, False, k[st], w)
+                row = 3 * s + (0 if st == 0 else (2 if st == 3 else 1))
+                _velocity_coefs(kinds, offsets, data, y0, y1, y2, ts, coefs, row, k[st], w)
             # an increment of exactly 0 is skipped: fixed points (and signed zeros) stay bit
             # for bit
             inc = h6 * ((k[0, 0] + k[3, 0]) + 2.0 * (k[1, 0] + k[2, 0]))
@@ -843,15 +879,17 @@ def rk4_batch(kinds, offsets, data, pts, t0, h, n_steps, out):
     """Classical RK4 with n_steps uniform steps of h from t0, every point independently."""
     n = pts.shape[0]
     nb_ = max(1, min(n, _BLOCKS))
+    coefs = _rk4_coefs(kinds, offsets, data, t0, h, n_steps)
     for b in nb.prange(nb_):
-        _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, b * n // nb_,
+        _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, coefs, out, b * n // nb_,
                    (b + 1) * n // nb_, np.zeros((4, 12)), make_work())
 
 
 @nb.njit(cache=True, error_model="numpy")
 def rk4_serial(kinds, offsets, data, pts, t0, h, n_steps, out):
     """Serial :func:`rk4_batch`."""
-    _rk4_range(kinds, offsets, data, pts, t0, h, n_steps, out, 0, pts.shape[0],
+    _rk4_range(kinds, offsets, data, pts, t0, h, n_steps,
+               _rk4_coefs(kinds, offsets, data, t0, h, n_steps), out, 0, pts.shape[0],
                np.zeros((4, 12)), make_work())
 
 
