@@ -24,10 +24,10 @@ def scene() -> dt.Scene:
         light=(150.0, 250.0, 300.0),
         frames=100, t0=0.0, t1=1.0,
         width=512, height=512, fov_deg=45.0,
-        # box faces in cells of 1/4 of the box (default 1/8): coarser tets in the empty space
-        # between the camera and the model, 30.0 instead of 33.7 tets per ray; the twist leaves
-        # every frame valid (minimum volume ratio 0.43 over the 100 frames, 0.74 with 1/8)
-        build={"backend": "auto", "box_cell": 0.25},
+        # the default box_cell (1/8): its mesh keeps a minimum volume ratio of 0.68 over the
+        # twist at 16, 100 and 200 frames; box_cell 0.25 saves 2 of 22 tets per ray but its
+        # mesh falls to 0.26
+        build={"backend": "auto"},
         reversible_tolerance=1e-6,
         check_frames=3, check_size=40,
     )

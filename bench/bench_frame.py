@@ -5,12 +5,14 @@
 
 For every ``box_cell`` (how finely the domain box faces are pre-divided on TetGen's path,
 ``deformtet.build``) the scene's mesh is built (cached) at its rest pose, then frame 0 is
-rendered with shadows, with and without the exact early exit beyond the constrained faces' box
-(``trace.cull_masks``; "without" walks every miss to the domain boundary). All the variants are
-rendered in turn inside each repeat, so they share the machine's conditions. The table shows
-medians of the render, primary-trace and shadow-trace times, tets per primary ray and shadow
-ray, and each row's render time relative to the first row. It also checks that every variant
-gives the same image as the first one of its mesh.
+rendered with shadows under three walk variants: both culls on (the default), without the k-DOP
+ray cull (``trace.kdop_bounds``: rays missing the constrained faces' 26-plane bound are misses
+before any walk), and without either cull (also no early exit beyond the constrained faces' box,
+``trace.cull_masks``: every miss walked to the domain boundary). All the variants are rendered
+in turn inside each repeat, so they share the machine's conditions. The table shows medians of
+the render, primary-trace and shadow-trace times, tets per primary ray and shadow ray, the
+fraction of primary rays the k-DOP culls, and each row's render time relative to the first row.
+It also checks that every variant gives the same image as the first one of its mesh.
 """
 from __future__ import annotations
 
@@ -52,19 +54,24 @@ def main(argv=None):
         print(f"box_cell {cell:g}: {mesh.n_tets} tets "
               f"({'cached' if mesh.stats.get('cache_hit') else 'built'})", flush=True)
 
-    real_masks = trace.cull_masks
+    real_masks, real_kdop = trace.cull_masks, trace.kdop_bounds
 
     def no_masks(topo, pts):
         return trace._no_cull(topo)
 
-    variants = [(cell, early) for cell in args.box_cells for early in (True, False)]
+    def no_kdop(topo, pts, precision, origins):
+        return np.empty(0, np.float64)
 
-    def run(cell, early):
-        trace.cull_masks = real_masks if early else no_masks
+    modes = ("both", "no k-DOP", "none")
+    variants = [(cell, mode) for cell in args.box_cells for mode in modes]
+
+    def run(cell, mode):
+        trace.kdop_bounds = real_kdop if mode == "both" else no_kdop
+        trace.cull_masks = no_masks if mode == "none" else real_masks
         try:
             return render(meshes[cell], cam, light=light)
         finally:
-            trace.cull_masks = real_masks
+            trace.cull_masks, trace.kdop_bounds = real_masks, real_kdop
 
     for v in variants:  # warm-up: compilation and the topology layouts are not timed
         run(*v)
@@ -75,26 +82,27 @@ def main(argv=None):
             r = run(*v)
             rows[v].append((r.seconds, r.timings["primary"], r.timings["shadow"],
                             float(r.steps.mean()),
-                            r.counters["shadow_steps"] / max(1, r.counters["shadow_rays"])))
+                            r.counters["shadow_steps"] / max(1, r.counters["shadow_rays"]),
+                            r.counters["kdop_culled"] / r.steps.size))
             images.setdefault(v, r.image)
             if r.lost or r.step_cap_hits:
                 raise SystemExit(f"{v}: {r.lost} lost rays, {r.step_cap_hits} step-cap hits")
 
     print(f"\n{Path(args.scene).name}, {args.size}x{args.size}, shadows, medians of "
           f"{args.repeats} (variants alternated); load average {os.getloadavg()[0]:.2f}")
-    hdr = (f"{'box_cell':>8} {'early exit':>10} {'render ms':>10} {'primary ms':>11} "
-           f"{'shadow ms':>10} {'tets/ray':>9} {'tets/shadow':>12} {'vs first':>9} "
-           f"{'same image':>11}")
+    hdr = (f"{'box_cell':>8} {'culls':>9} {'render ms':>10} {'primary ms':>11} "
+           f"{'shadow ms':>10} {'tets/ray':>9} {'tets/shadow':>12} {'culled':>7} "
+           f"{'vs first':>9} {'same image':>11}")
     print(hdr)
     print("-" * len(hdr))
     first = None
     for v in variants:
         med = np.median(np.array(rows[v]), axis=0)
         first = med[0] if first is None else first
-        same = np.array_equal(images[v], images[(v[0], True)])
-        print(f"{v[0]:>8g} {('on' if v[1] else 'off'):>10} {med[0] * 1e3:>10.1f} "
+        same = np.array_equal(images[v], images[(v[0], modes[0])])
+        print(f"{v[0]:>8g} {v[1]:>9} {med[0] * 1e3:>10.1f} "
               f"{med[1] * 1e3:>11.1f} {med[2] * 1e3:>10.1f} {med[3]:>9.1f} {med[4]:>12.1f} "
-              f"{med[0] / first:>9.2f} {str(same):>11}")
+              f"{med[5] * 100:>6.1f}% {med[0] / first:>9.2f} {str(same):>11}")
 
 
 if __name__ == "__main__":

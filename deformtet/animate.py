@@ -28,7 +28,8 @@ REPORT_FRAME_KEYS = ("frame", "t", "deform_s", "deform_steps", "validate_s", "te
                      "kd_build_s", "kd_render_s", "embree_build_s", "embree_render_s",
                      "agreement", "agreement_embree", "n_inverted", "n_degenerate",
                      "min_volume_ratio", "min_scaled_jacobian", "lost_rays", "step_cap_hits",
-                     "tets_per_ray", "kd_nodes_per_ray", "rebuilds")
+                     "tets_per_ray", "kd_nodes_per_ray", "rebuilds", "tet_primary_s",
+                     "tet_shadow_s", "kdop_culled")
 _STATE = "state.npz"
 
 
@@ -233,7 +234,9 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         cam = scene.camera_at(t)
         light = scene.light_at(t)
         res = render(cur, cam, light=light, precision=precision, cost_image=cost_images)
-        rec.update(tet_render_s=res.seconds, lost_rays=int(res.lost),
+        rec.update(tet_render_s=res.seconds, tet_primary_s=res.timings["primary"],
+                   tet_shadow_s=res.timings["shadow"],
+                   kdop_culled=int(res.counters.get("kdop_culled", 0)), lost_rays=int(res.lost),
                    step_cap_hits=int(res.step_cap_hits),
                    tets_per_ray=float(res.steps.mean()))
         _write_png(frames_dir / f"tet_{i:04d}.png", res.image)

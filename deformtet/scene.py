@@ -140,12 +140,20 @@ class Scene:
         return replace(self, **kw)
 
 
+#: Times at which :func:`required_domain` samples the sweep: this many, evenly over
+#: [t0, t1], whatever the frame count, so that a scene has one domain (and one mesh) for every
+#: ``--frames``, and its checks test the mesh its animation renders.
+SWEEP_SAMPLES = 129
+
+
 def required_domain(scene: Scene, n_sample: int = 20000, seed: int = 0) -> np.ndarray:
     """The box the scene requires: swept geometry and camera path, padded.
 
     The surfaces' vertices (a random sample of at most ``n_sample``, plus their bounding-box
-    corners) are advected through the field over all frames; the domain holds them at every
-    frame, every eye position, and the target, padded by ``scene.padding`` of its diagonal.
+    corners) are advected through the field over [t0, t1]; the domain holds them, the eye and
+    the target at ``SWEEP_SAMPLES`` evenly spaced times (independent of ``scene.frames``),
+    padded by ``scene.padding`` of its diagonal.  The animation checks that every frame's eye
+    lies inside the mesh.
 
     Returns
     -------
@@ -163,7 +171,9 @@ def required_domain(scene: Scene, n_sample: int = 20000, seed: int = 0) -> np.nd
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     corners = np.array([[(hi if (i >> a) & 1 else lo)[a] for a in range(3)] for i in range(8)])
     p = np.concatenate([pts, corners])
-    times = scene.times()
+    scene.times()  # validates the frame count
+    times = (np.linspace(float(scene.t0), float(scene.t1), SWEEP_SAMPLES)
+             if float(scene.t1) != float(scene.t0) else np.array([float(scene.t0)]))
     box_lo, box_hi = p.min(axis=0), p.max(axis=0)
     for t_prev, t in zip(times[:-1], times[1:]):
         p = fields.advect(scene.field, p, t_prev, t)
