@@ -171,11 +171,14 @@ def required_domain(scene: Scene, n_sample: int = 20000, seed: int = 0) -> np.nd
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     corners = np.array([[(hi if (i >> a) & 1 else lo)[a] for a in range(3)] for i in range(8)])
     p = np.concatenate([pts, corners])
-    scene.times()  # validates the frame count
-    times = (np.linspace(float(scene.t0), float(scene.t1), SWEEP_SAMPLES)
-             if float(scene.t1) != float(scene.t0) else np.array([float(scene.t0)]))
+    frame_times = scene.times()  # (validates the frame count)
+    span = len(frame_times) > 1 and scene.t1 != scene.t0
+    times = (np.linspace(float(scene.t0), float(scene.t1), SWEEP_SAMPLES) if span
+             else frame_times)
     box_lo, box_hi = p.min(axis=0), p.max(axis=0)
     for t_prev, t in zip(times[:-1], times[1:]):
+        if scene.field is None:
+            break  # nothing moves but the camera
         p = fields.advect(scene.field, p, t_prev, t)
         box_lo = np.minimum(box_lo, p.min(axis=0))
         box_hi = np.maximum(box_hi, p.max(axis=0))
