@@ -78,15 +78,36 @@ def light_directions(hitp, light, ldir, dist):
         _toward(light, hitp, i, ldir, dist, i)
 
 
+def encode_thresholds(gamma):
+    """(255,) float64: T[k] = ((k + 0.5) / 255) ** gamma, the linear values at which the 8-bit
+    gamma encoding round(255 v ** (1 / gamma)) steps from k to k + 1."""
+    return ((np.arange(255) + 0.5) / 255.0) ** float(gamma)
+
+
+@nb.njit(cache=True)
+def _encode(v, thr):
+    """round(255 v ** (1 / gamma)) for v in [0, 1] by binary search of the thresholds (no pow
+    per channel; equal to the direct formula except within rounding of a threshold)."""
+    lo = 0
+    hi = 255  # answer in [lo, hi]: the number of thresholds <= v
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if v >= thr[mid]:
+            lo = mid + 1
+        else:
+            hi = mid
+    return np.uint8(lo)
+
+
 @nb.njit(parallel=True, cache=True)
 def shade(face, normals, ldir, visible, use_visible, sid, use_sid, palette, intensity, ambient,
-          background, inv_gamma, out):
-    """out[i] (uint8 RGB): Lambert with ambient, gamma-encoded; background for a miss."""
+          background, thr, out):
+    """out[i] (uint8 RGB): Lambert with ambient, gamma-encoded (thresholds thr,
+    :func:`encode_thresholds`); background for a miss."""
     npal = palette.shape[0]
     bg = np.empty(3, np.uint8)  # the same for every miss: encoded once
     for k in range(3):
-        v = min(max(background[k], 0.0), 1.0)
-        bg[k] = np.uint8(round(v ** inv_gamma * 255.0))
+        bg[k] = _encode(min(max(background[k], 0.0), 1.0), thr)
     for i in nb.prange(len(face)):
         f = face[i]
         if f < 0:
@@ -102,8 +123,7 @@ def shade(face, normals, ldir, visible, use_visible, sid, use_sid, palette, inte
             lam = 0.0
         s = ambient + (1.0 - ambient) * lam
         for k in range(3):
-            v = min(max(palette[p, k] * s, 0.0), 1.0)
-            out[i, k] = np.uint8(round(v ** inv_gamma * 255.0))
+            out[i, k] = _encode(min(max(palette[p, k] * s, 0.0), 1.0), thr)
 
 
 @nb.njit(parallel=True, cache=True)

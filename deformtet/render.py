@@ -39,6 +39,7 @@ PALETTE = ((0.80, 0.72, 0.60), (0.55, 0.70, 0.88), (0.62, 0.82, 0.55), (0.88, 0.
            (0.75, 0.62, 0.85), (0.85, 0.80, 0.45))
 #: Display gamma of the 8-bit images.
 GAMMA = 2.2
+_GAMMA_THRESHOLDS = _sk.encode_thresholds(GAMMA)  # the 8-bit encoding's steps, in linear values
 #: The walk traces camera rays in square tiles of this many pixels (then restores row-major
 #: order): rays of one parallel task then share the tets they visit (about 15% faster than
 #: image rows on the Armadillo benchmark).
@@ -231,7 +232,7 @@ def shade(face, normals, light_dirs, visible, *, surface_ids=None, light_intensi
               np.ascontiguousarray(light_dirs, dtype=np.float64), vis, visible is not None, sid,
               surface_ids is not None, np.asarray(PALETTE, dtype=np.float64),
               float(light_intensity), float(ambient), np.asarray(background, dtype=np.float64),
-              1.0 / GAMMA, out)
+              _GAMMA_THRESHOLDS, out)
     return out
 
 

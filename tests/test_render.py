@@ -218,3 +218,22 @@ def test_tile_order_is_a_permutation_of_tiles():
     np.testing.assert_array_equal(order[:4], [0, 1, 7, 8])
     tiles = (i // 2) * 4 + j // 2
     assert (np.diff(tiles) >= 0).all()
+
+
+def test_gamma_encoding_by_thresholds_matches_the_formula():
+    """The shader's 8-bit encoding (binary search of the step thresholds) against the direct
+    round(255 v ** (1 / GAMMA)), on a dense grid and at both sides of every step."""
+    from deformtet import _shade_kernels as sk
+
+    thr = sk.encode_thresholds(GAMMA)
+    v = np.concatenate([np.linspace(0.0, 1.0, 20001), np.nextafter(thr, 0.0),
+                        np.nextafter(thr, 1.0)])
+    got = np.array([sk._encode(x, thr) for x in v]).astype(int)
+    scaled = v ** (1 / GAMMA) * 255
+    expect = np.round(scaled).astype(int)
+    assert np.array_equal(got[:20001], expect[:20001])  # the grid: no value near a step
+    # next to a step the formula's own rounding decides (it lands on k + 1/2 exactly)
+    bad = got != expect
+    assert (np.abs(got - expect) <= 1).all()
+    assert (np.abs(scaled[bad] - np.floor(scaled[bad]) - 0.5) < 1e-9).all()
+    assert got.min() == 0 and got.max() == 255
