@@ -365,6 +365,8 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
+    elif len(seq) != n:  # the kernel reads seq[0:n] unchecked
+        raise ValueError(f"seq must be a permutation of the {n} rays, got {len(seq)} entries")
     if cull is False:
         hull = False
     if hull is None:
