@@ -651,7 +651,7 @@ def _start_tets(topo, pts64, o, start_hint=None):
 
 
 def intersect(mesh, origins, directions, *, precision="float64", t_max=None, step_cap=None,
-              start_tet=None, fallback=True, kdop=True) -> TraceResult:
+              start_tet=None, fallback=True, kdop=True, early_exit=True) -> TraceResult:
     """Trace rays through the tet mesh to the first constrained face.
 
     Each distinct origin is located once (visibility walk); every ray then walks from its
@@ -682,6 +682,10 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
         Decide rays whose half-line misses the k-DOP bound of the constrained faces as misses
         without walking (``culled``; see :func:`kdop_bounds`).  False walks every ray (for
         measurements and tests; the results are the same).
+    early_exit : bool, default True
+        Also stop a walk once it is beyond the constrained faces' bounding box and moving away
+        (:func:`cull_masks`).  False, which also turns ``kdop`` off, walks every ray to its end
+        (the seed paper's count of tets per ray); the results are the same.
 
     Returns
     -------
@@ -699,7 +703,8 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
     tm = _t_max_array(t_max, len(d))
     cap = DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
     r, retried, passed = _trace_rays_full(topo, pts64, pts, used, bool(fallback), o, d, start,
-                                          tm, cap, hull=None if kdop else False)
+                                          tm, cap, cull=None if early_exit else False,
+                                          hull=None if kdop else False)
     st = r["status"]
     return TraceResult(r["t"], r["face"], r["steps"], lost=int((st == _k.ST_LOST).sum()),
                        step_cap_hits=int((st == _k.ST_CAP).sum()), start_searches=r["searched"],

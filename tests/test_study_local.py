@@ -75,9 +75,11 @@ def test_numbers_are_finite_and_positive(tiny):
         assert r["lost"] == 0 and r["step_cap_hits"] == 0
     for r in res.tables["replication"]:
         for k in ("n_triangles", "n_tets", "tets_per_ray", "kd_nodes_per_ray", "walk_primary_ms",
-                  "kd_ms", "kd_build_ms", "tets_per_hit_ray"):
+                  "kd_ms", "kd_build_ms", "tets_per_hit_ray", "tets_per_ray_no_kdop"):
             assert math.isfinite(r[k]) and r[k] > 0, (k, r)
         assert r["lost"] == 0 and r["step_cap_hits"] == 0
+        # the culls only remove walking: every ray walked to its end visits at least as many
+        assert r["tets_per_ray_no_kdop"] >= r["tets_per_ray"]
     rep = res.tables["replication"]
     assert rep[1]["n_triangles"] == 4 * rep[0]["n_triangles"]
 

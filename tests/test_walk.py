@@ -196,6 +196,11 @@ def test_kuhn_lattice_rays_watertight(kuhn_box, precision):
     np.testing.assert_array_equal(rc.face, face)
     np.testing.assert_array_equal(rc.t, t)
     assert (rc.face[rc.steps == 0] == -1).all()
+    # walked to the domain boundary (no early exit either): the same results, more tets
+    rf = intersect(kuhn_box, o, d, precision=precision, early_exit=False)
+    np.testing.assert_array_equal(rf.face, face)
+    np.testing.assert_array_equal(rf.t, t)
+    assert (rf.steps >= steps).all() and rf.steps.sum() > steps.sum()
     tol = 1e-12 if precision == "float64" else 1e-6
     tn, tf = slab(o, d, lo, hi)
     # every ray from inside the box hits its surface, exactly where the box says

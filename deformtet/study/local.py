@@ -37,6 +37,7 @@ from ..colormap import DEFAULT_COST_VMAX, cost_to_rgb
 from ..kdtree import KdTree
 from ..render import render, tile_order
 from ..scene import Scene, required_domain
+from ..trace import intersect
 from ..surfaces import InputError, data_path
 from .common import StudyResult, check_level, median_seconds, savefig
 
@@ -141,8 +142,14 @@ def _trace_both(mesh, cam, tree, repeats):
     kd_s, _ = median_seconds(lambda: tree.intersect(o_t, d_t), repeats=repeats)
     t_kd, f_kd, counters = tree.intersect(o, d, return_stats=True)
     face = res.face.reshape(-1)
+    # the seed's count: every ray walked to its end (no k-DOP cull and no early exit: both are
+    # tests against a bound of all the surfaces, like the kd-tree's root box)
+    walked = intersect(mesh, o, d, early_exit=False)
+    if not np.array_equal(walked.face, face):
+        raise RuntimeError("the walk without the k-DOP cull hit other faces than render()")
     return dict(
         steps=res.steps.reshape(-1).astype(np.int64), face=face, lost=int(res.lost),
+        steps_walked=np.asarray(walked.steps, np.int64),
         capped=int(res.step_cap_hits), kd_nodes=np.asarray(counters.nodes, np.int64),
         kd_face=np.asarray(f_kd, np.int64), kd_t=np.asarray(t_kd, float),
         agreement=float(np.mean(face == f_kd)),
@@ -395,6 +402,7 @@ def _replication(cfg, progress):
             "k": int(k), "n_triangles": int(len(mesh.surface_faces)), "n_tets": int(mesh.n_tets),
             "hit_fraction": float(hit.mean()),
             "tets_per_ray": float(r["steps"].mean()), "tets_per_hit_ray": _mean(r["steps"], hit),
+            "tets_per_ray_no_kdop": float(r["steps_walked"].mean()),
             "kd_nodes_per_ray": float(r["kd_nodes"].mean()),
             "kd_nodes_per_hit_ray": _mean(r["kd_nodes"], hit),
             "walk_primary_ms": r["walk_primary_ms"], "walk_render_ms": r["walk_render_ms"],
@@ -417,7 +425,10 @@ def _plot_replication(rows, path):
 
     tri = [r["n_triangles"] for r in rows]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
-    a.plot(tri, [r["tets_per_ray"] for r in rows], "o-", color="C0", label="walk: tets / ray")
+    a.plot(tri, [r["tets_per_ray_no_kdop"] for r in rows], "o-", color="C0",
+           label="walk: tets / ray (every ray walked)")
+    a.plot(tri, [r["tets_per_ray"] for r in rows], "o:", color="C0",
+           label="walk: tets / ray (with the culls)")
     a.plot(tri, [r["tets_per_hit_ray"] for r in rows], "o--", color="C0",
            label="walk: tets / ray hitting")
     a.plot(tri, [r["kd_nodes_per_ray"] for r in rows], "s-", color="C1",
@@ -525,14 +536,17 @@ def _notes(cfg, stadium, bands, shells, replication):
                    ": here the quality mesh is not the better one for far rays."))
     if replication:
         a, b = replication[0], replication[-1]
-        g_walk = b["tets_per_ray"] / a["tets_per_ray"]
+        g_walk = b["tets_per_ray_no_kdop"] / a["tets_per_ray_no_kdop"]
         g_kd = b["kd_nodes_per_ray"] / a["kd_nodes_per_ray"]
         notes.append(
             f"Replication, k = {a['k']} to {b['k']} copies ({a['n_triangles']:,} to "
             f"{b['n_triangles']:,} triangles, {a['n_tets']:,} to {b['n_tets']:,} tets), the "
-            f"camera on one copy: the walk visits {a['tets_per_ray']:.1f} -> "
-            f"{b['tets_per_ray']:.1f} tets per ray (x{g_walk:.2f}; rays hitting the copy "
-            f"{a['tets_per_hit_ray']:.1f} -> {b['tets_per_hit_ray']:.1f}), the kd-tree "
+            f"camera on one copy: walking every ray to its end (the seed's count, without the "
+            f"k-DOP cull and the early exit) visits {a['tets_per_ray_no_kdop']:.1f} -> {b['tets_per_ray_no_kdop']:.1f} "
+            f"tets per ray (x{g_walk:.2f}; with them {a['tets_per_ray']:.1f} -> "
+            f"{b['tets_per_ray']:.1f}, the single copy's bounds deciding the rays that miss it; "
+            f"rays hitting the copy {a['tets_per_hit_ray']:.1f} -> "
+            f"{b['tets_per_hit_ray']:.1f}), the kd-tree "
             f"{a['kd_nodes_per_ray']:.1f} -> {b['kd_nodes_per_ray']:.1f} nodes (x{g_kd:.2f}; "
             f"hitting rays {a['kd_nodes_per_hit_ray']:.1f} -> {b['kd_nodes_per_hit_ray']:.1f}). "
             f"Primary-ray time: walk {a['walk_primary_ms']:.1f} -> {b['walk_primary_ms']:.1f} "
