@@ -557,8 +557,8 @@ _UFV2 = np.uint64(_FV2)
 
 
 @nb.njit(**_JIT)
-def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, step_cap, TM,
-          rmask):
+def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ek, ign, step_cap,
+          TM, rmask):
     """Walk from tet ut, leaving it through its local face uf (known to be pierced, exit sign).
 
     R and P are the flat record and point arrays.  TM (flat, per tet and local face, indexed by
@@ -575,6 +575,20 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ign, 
     i0 = np.uint64(R[rb + np.uint64(_FVA[uf, 0])])
     i1 = np.uint64(R[rb + np.uint64(_FVA[uf, 1])])
     i2 = np.uint64(R[rb + np.uint64(_FVA[uf, 2])])
+    if ek >= 0:
+        # ut was entered through local face ek (a tile-prefix start): the rotation a step into
+        # ut would carry (below), so that the hit's arithmetic is the same as the full walk's
+        uk = np.uint64(ek)
+        x = np.uint64(R[rb + np.uint64(uk == _U0)])
+        y = np.uint64(R[rb + ((_UFV1 >> (uk + uk)) & _U3)])
+        z = np.uint64(R[rb + ((_UFV2 >> (uk + uk)) & _U3)])
+        i2 = np.uint64(R[rb + uk])
+        if uf == ((_UFV2 >> (uk + uk)) & _U3):
+            i0, i1 = y, x
+        elif uf == np.uint64(uk == _U0):
+            i0, i1 = z, y
+        else:
+            i0, i1 = x, z
     b = i0 * _U3
     X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
     b = i1 * _U3
@@ -670,8 +684,8 @@ def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status,
 
 @nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                 step_cap, seq, TM, KD, lo, hi, out_t, out_face, out_steps, out_status,
-                 out_tet, out_lface, out_bary, out_vid):
+                 step_cap, seq, TM, KD, PT, PG, lo, hi, out_t, out_face, out_steps,
+                 out_status, out_tet, out_lface, out_bary, out_vid):
     """Rays seq[lo:hi], one after another (see ``_trace_rays``).  Returns (start searches,
     rays culled by the k-DOP).
 
@@ -684,6 +698,10 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     searched = 0
     culled = 0
     use_kd = KD.shape[0] == 2 * N_KDOP
+    use_pre = PT.shape[0] > 0
+    pw = PG[0]  # tile prefixes: image width, tile side, tiles per row
+    ptile = PG[1]
+    pnt = PG[2]
     shared = origins.shape[0] == 1  # one origin for every ray (a pinhole camera)
     AB = np.empty(2 * N_KDOP)
     if use_kd and shared:
@@ -703,37 +721,55 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         ukz = np.uint64(kz)
         t0 = np.int64(start[i])
         ef = np.int64(start_face[i])
-        # a ray starting on a face (ef >= 0) starts on the surface, inside the k-DOP
-        if use_kd and ef < 0 and not shared:
+        npre = 0
+        if use_pre:  # the ray's tile (rays are row-major pixels) and its shared prefix
+            tl = ((i // pw) // ptile) * pnt + (i % pw) // ptile
+            if PT[tl, 2] > 0:
+                t0 = PT[tl, 0]
+                ef = PT[tl, 1]
+                npre = PT[tl, 2]
+        # a ray starting on a face (ef >= 0, not a tile-prefix start) starts on the surface,
+        # inside the k-DOP
+        at_origin = ef < 0 or npre > 0
+        if use_kd and at_origin and not shared:
             _kdop_offsets(ox, oy, oz, KD, AB)
-        if use_kd and ef < 0 and _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2], AB):
+        if use_kd and at_origin and _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2], AB):
             culled += 1
             _end_unwalked(i, ST_MISS, 0, t0, out_t, out_face, out_steps, out_status, out_tet,
                           out_lface, out_bary, out_vid)
             continue
 
         # ---- start: the exit face of the origin's tet (or of the face the ray starts on)
-        rb = np.uint64(t0) * _U8
-        j0 = np.uint64(R[rb])
-        j1 = np.uint64(R[rb + _U1])
-        j2 = np.uint64(R[rb + _U2])
-        j3 = np.uint64(R[rb + _U3])
-        b = j0 * _U3
-        X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-        b = j1 * _U3
-        X1, Y1 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-        b = j2 * _U3
-        X2, Y2 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-        b = j3 * _U3
-        X3, Y3 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-        ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
         f = -1
         t = t0
-        if ef >= 0:
-            if en == ef and ex >= 0:
+        for attempt in range(2):
+            rb = np.uint64(t0) * _U8
+            j0 = np.uint64(R[rb])
+            j1 = np.uint64(R[rb + _U1])
+            j2 = np.uint64(R[rb + _U2])
+            j3 = np.uint64(R[rb + _U3])
+            b = j0 * _U3
+            X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+            b = j1 * _U3
+            X1, Y1 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+            b = j2 * _U3
+            X2, Y2 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+            b = j3 * _U3
+            X3, Y3 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+            ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
+            t = t0
+            if ef >= 0:
+                if en == ef and ex >= 0:
+                    f = ex
+            elif ex >= 0 and en >= 0:
                 f = ex
-        elif ex >= 0 and en >= 0:
-            f = ex
+            if f >= 0 or npre == 0:
+                break
+            # a tile-prefix start its own signs do not confirm (not expected: the prefix is
+            # certified): walk from the origin's tet instead
+            t0 = np.int64(start[i])
+            ef = np.int64(start_face[i])
+            npre = 0
         if f < 0:
             searched += 1
             t, f = _start_search(R2, NB, pts2, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz,
@@ -751,7 +787,9 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             continue
         (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
          Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, np.uint64(t),
-                     np.uint64(f), np.int64(ignore_tri[i]), step_cap, TM, rmask)
+                     np.uint64(f), ef if npre > 0 else -1, np.int64(ignore_tri[i]),
+                     max(1, step_cap - npre), TM, rmask)
+        steps += npre
         th = np.inf
         bp = bq = br = 0.0
         if status == ST_HIT:
@@ -781,8 +819,8 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, seq, TM, KD, out_t, out_face, out_steps, out_status, out_tet,
-                out_lface, out_bary, out_vid):
+                step_cap, seq, TM, KD, PT, PG, out_t, out_face, out_steps, out_status,
+                out_tet, out_lface, out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
     origins (n, 3), or (1, 3): one origin shared by all rays.  seq (n,): the order in which the
@@ -791,7 +829,11 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     TM (4 m,) uint8: early-exit masks per tet and local face (``_cull_masks``; all zero walks
     every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces
     (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
-    as a miss after 0 steps.
+    as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
+    rays start their own walks in, the local face they entered it through and the tets visited
+    before it (added to their steps; 0: no prefix), or an empty array for none; PG: (image width,
+    tile side, tiles per row), rays being row-major pixels.  A prefixed ray whose own signs do
+    not confirm its tile's start (not expected) starts at start[i] instead.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
@@ -808,9 +850,135 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
         hi = min(n, lo + _CHUNK)
         searched[c], culled[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start,
                                               start_face, ignore_tri, t_max, step_cap, seq, TM,
-                                              KD, lo, hi, out_t, out_face, out_steps, out_status,
-                                              out_tet, out_lface, out_bary, out_vid)
+                                              KD, PT, PG, lo, hi, out_t, out_face,
+                                              out_steps, out_status, out_tet, out_lface,
+                                              out_bary, out_vid)
     return searched.sum(), culled.sum()
+
+
+# ----------------------------------------------------------------------------- tile prefixes
+# Rays from one eye through one image tile lie in the cone of the tile's four corner rays, and
+# the walk's edge sign for apex p and vertex q is the sign of g(d) = ((p - o) x (q - o)) . d
+# (the sheared 2D edge function is g(d) / d_kz, d_kz > 0 by the frame's choice), which is
+# linear in d.  If g(c) >= m |c|_1 at the four corners c, then g(d) >= m |d|_1 for every d in
+# their cone (d is a positive combination of them; triangle inequality), so every ray of the
+# tile gets that sign from the walk, provided m exceeds the walk's rounding: with
+# m = TILE_MARGIN |p - o|_1 |q - o|_1 the walk's projected 2D value differs from g(d) / d_kz by
+# about 2^-47 |p - o|_1 |q - o|_1, and the corner values are computed to about 2^-49 of that
+# product, both far below m.  Where every sign a step needs is certified, every ray of the tile
+# takes that step; the first step that is not is where each ray's own walk starts (float64 only:
+# the float32 walk's own rounding is too coarse for this margin near the eye).
+TILE_MARGIN = 2.0**-30
+
+
+@nb.njit(**_JIT)
+def _certified(P, p, q, ox, oy, oz, C, c0, m0):
+    """+1 or -1 when the walk's sign of edge (R-vertex p, vertex q) is certainly that for every
+    ray in the cone of corners C[c0:c0 + 4], else 0."""
+    px = P[p * 3] - ox
+    py = P[p * 3 + 1] - oy
+    pz = P[p * 3 + 2] - oz
+    qx = P[q * 3] - ox
+    qy = P[q * 3 + 1] - oy
+    qz = P[q * 3 + 2] - oz
+    nx = py * qz - pz * qy
+    ny = pz * qx - px * qz
+    nz = px * qy - py * qx
+    m = m0 * (abs(px) + abs(py) + abs(pz)) * (abs(qx) + abs(qy) + abs(qz))
+    sgn = 0
+    for c in range(c0, c0 + 4):
+        dx = C[c, 0]
+        dy = C[c, 1]
+        dz = C[c, 2]
+        g = nx * dx + ny * dy + nz * dz
+        lim = m * (abs(dx) + abs(dy) + abs(dz))
+        sc = 1 if g > lim else (-1 if g < -lim else 0)
+        if sc == 0 or (sgn != 0 and sc != sgn):
+            return 0
+        sgn = sc
+    return sgn
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, max_steps, out):
+    """Per tile j (corner rays C[4 j:4 j + 4]): the tets every ray of the tile walks in common.
+
+    From the eye's tet t0, step while each sign the walk's step uses is certified for the whole
+    tile (``_certified``) and the face stepped through is interior with no early-exit bits.
+    out[j] = (tet, face, pre): the tet where the tile's rays start their own walks, the local
+    face they entered it through and the tets visited before it; (t0, -1, 0) when no step is
+    shared (the rays start at t0).
+    """
+    R = R2.ravel()
+    P = pts.ravel()
+    nt = C.shape[0] // 4
+    for j in prange(nt):
+        c0 = 4 * j
+        out[j, 0] = t0
+        out[j, 1] = -1
+        out[j, 2] = 0
+        # the exit face of t0: its three edges, in outward order, certified +1
+        f = -1
+        for ff in range(4):
+            a = np.int64(R[8 * t0 + _FVA[ff, 0]])
+            b = np.int64(R[8 * t0 + _FVA[ff, 1]])
+            c = np.int64(R[8 * t0 + _FVA[ff, 2]])
+            if (_certified(P, a, b, ox, oy, oz, C, c0, TILE_MARGIN) == 1
+                    and _certified(P, b, c, ox, oy, oz, C, c0, TILE_MARGIN) == 1
+                    and _certified(P, c, a, ox, oy, oz, C, c0, TILE_MARGIN) == 1):
+                f = ff
+                break
+        if f < 0:
+            continue
+        # the early-exit bits any ray of the tile may have (``_ray_cull_mask``): bit 2a unless
+        # every corner has d_a < 0 by a margin (then so has every ray of the cone), 2a + 1 unless
+        # every corner has d_a > 0
+        tmask = 0
+        for a in range(3):
+            neg = True
+            pos = True
+            for c in range(c0, c0 + 4):
+                lim = 1e-9 * (abs(C[c, 0]) + abs(C[c, 1]) + abs(C[c, 2]))
+                neg = neg and C[c, a] < -lim
+                pos = pos and C[c, a] > lim
+            if not neg:
+                tmask |= 1 << (2 * a)
+            if not pos:
+                tmask |= 2 << (2 * a)
+        t = t0
+        pre = 0
+        while pre < max_steps:
+            code = np.int64(R[8 * t + 4 + f])
+            if code < 0 or (TM[code] & tmask) != 0:
+                break  # a constrained or boundary face, or an early exit: each ray decides
+            u = code >> 2
+            k = code & 3
+            l0 = np.int64(k == 0)
+            l1 = (_FV1 >> (k + k)) & 3
+            l2 = (_FV2 >> (k + k)) & 3
+            ai = np.int64(R[8 * u + k])
+            xi = np.int64(R[8 * u + l0])
+            yi = np.int64(R[8 * u + l1])
+            zi = np.int64(R[8 * u + l2])
+            # the walk's decision in u (see _walk): sigma(apex, x), then sigma(apex, y) or z
+            s1 = _certified(P, ai, xi, ox, oy, oz, C, c0, TILE_MARGIN)
+            if s1 == 0:
+                nf = -1
+            elif s1 < 0:
+                s2 = _certified(P, ai, yi, ox, oy, oz, C, c0, TILE_MARGIN)
+                nf = -1 if s2 == 0 else (l2 if s2 > 0 else l0)
+            else:
+                s3 = _certified(P, ai, zi, ox, oy, oz, C, c0, TILE_MARGIN)
+                nf = -1 if s3 == 0 else (l1 if s3 < 0 else l0)
+            # every ray of the tile enters u through k (t is visited before it)
+            pre += 1
+            out[j, 0] = u
+            out[j, 1] = k
+            out[j, 2] = pre
+            if nf < 0:
+                break  # u's exit is not the same for every ray: they start in u
+            t = u
+            f = nf
 
 
 # ----------------------------------------------------------------------------- early exit

@@ -44,6 +44,8 @@ _GAMMA_THRESHOLDS = _sk.encode_thresholds(GAMMA)  # the 8-bit encoding's steps, 
 #: order): rays of one parallel task then share the tets they visit (about 15% faster than
 #: image rows on the Armadillo benchmark).
 TILE = 16
+#: Side of the pixel tiles whose rays share a walk prefix (``render(tile_prefix=True)``).
+PREFIX_TILE = 8
 
 
 def tile_order(height: int, width: int, tile: int = TILE) -> np.ndarray:
@@ -59,6 +61,25 @@ def _tile_order(height: int, width: int, tile: int) -> np.ndarray:
     n_tj = -(-width // tile)
     key = ((ti * n_tj + tj) * tile + (i % tile)) * tile + (j % tile)
     out = np.argsort(key, kind="stable")
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _tile_corners(height: int, width: int, tile: int = TILE, pixels: bool = False):
+    """(nt, 4) int64 row-major indices of each tile's corner pixels, tiles numbered row by row
+    as in :func:`tile_order`; with ``pixels``, (n,) int64 the tile of each pixel instead.
+    Read-only, cached."""
+    n_ti, n_tj = -(-height // tile), -(-width // tile)
+    if pixels:
+        i, j = np.divmod(np.arange(height * width), width)
+        out = ((i // tile) * n_tj + j // tile).astype(np.int64)
+    else:
+        ti, tj = np.divmod(np.arange(n_ti * n_tj), n_tj)
+        r0, c0 = ti * tile, tj * tile
+        r1, c1 = np.minimum(r0 + tile, height) - 1, np.minimum(c0 + tile, width) - 1
+        out = np.stack([r0 * width + c0, r0 * width + c1, r1 * width + c0, r1 * width + c1],
+                       axis=1).astype(np.int64)
     out.flags.writeable = False
     return out
 
@@ -132,8 +153,9 @@ class RenderResult:
         The hit point faces the light but a shadow ray found an occluder (None without
         shadows).
     timings : dict
-        Seconds of ``locate``, ``primary``, ``shadow``, ``shade`` and ``float32_check`` (with
-        float32: the per-frame check, including copying the points in walk order).
+        Seconds of ``locate``, ``tile_prefix`` (the tiles' shared walk prefixes), ``primary``,
+        ``shadow``, ``shade`` and ``float32_check`` (with float32: the per-frame check,
+        including copying the points in walk order).
     counters : dict
         ``primary_lost``, ``primary_step_cap_hits``, ``shadow_lost``, ``shadow_step_cap_hits``
         (after the float64 retry), ``start_searches``, ``shadow_rays``, ``shadow_steps`` (total
@@ -144,7 +166,8 @@ class RenderResult:
         ``precision_reason`` (why, or ''), ``origin_on_surface`` (primary rays continued past
         a surface triangle through the eye), ``kdop_culled`` (primary rays missing the k-DOP
         bound of the surfaces: misses with 0 tets visited, see
-        :func:`deformtet.trace.kdop_bounds`).
+        :func:`deformtet.trace.kdop_bounds`), ``tile_prefix_steps`` (primary-ray steps walked
+        once per tile instead of once per ray, see ``tile_prefix``).
     eye_tet : int or None
         Mesh tet containing the eye (walk only): pass it as ``start_tet`` next frame.
     """
@@ -252,7 +275,7 @@ def _call_accelerator(acc, origins, directions, t_max=None, stats=False):
 
 def render(mesh, camera, *, light=None, shadows=True, precision="float64", accelerator=None,
            cost_image=False, start_tet=None, step_cap=None,
-           cost_vmax=DEFAULT_COST_VMAX, fallback=True) -> RenderResult:
+           cost_vmax=DEFAULT_COST_VMAX, fallback=True, tile_prefix=True) -> RenderResult:
     """Render one frame of ``mesh`` seen by ``camera``.
 
     Parameters
@@ -283,6 +306,12 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         fails (``counters["precision_used"]``), and trace rays that end lost or at the step cap
         again in float64 from their start (``counters["float32_retried"]``).  ``"rays"`` only
         retries rays; False gives the raw float32 walk (both for measurements).
+    tile_prefix : bool, default True
+        float64 walk: the tets that every camera ray of a 16 x 16 tile walks in common (each
+        step certified for the tile's whole cone of rays) are walked once per tile; the rays
+        start their own walks where the tile's rays part (``counters["tile_prefix_steps"]``,
+        included in ``steps``).  The results are the same; False walks every ray from the eye
+        (for measurements and tests).
 
     Returns
     -------
@@ -300,13 +329,14 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     h, w = camera.shape
     origins, dirs = camera.rays()
     n = len(dirs)
-    timings = {"locate": 0.0, "primary": 0.0, "shadow": 0.0, "shade": 0.0,
+    timings = {"locate": 0.0, "tile_prefix": 0.0, "primary": 0.0, "shadow": 0.0, "shade": 0.0,
                "float32_check": 0.0}
     counters = {"primary_lost": 0, "primary_step_cap_hits": 0, "shadow_lost": 0,
                 "shadow_step_cap_hits": 0, "start_searches": 0, "shadow_rays": 0,
                 "shadow_steps": 0, "float32_retried": 0,
                 "precision_used": precision if accelerator is None else "accelerator",
-                "precision_reason": "", "origin_on_surface": 0, "kdop_culled": 0}
+                "precision_reason": "", "origin_on_surface": 0, "kdop_culled": 0,
+                "tile_prefix_steps": 0}
     eye_tet = None
     cap = _trace.DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
 
@@ -322,13 +352,20 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         _, eye_l = _trace._start_tets(topo, pts64, camera.eye[None, :], start_tet)
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
-        start = np.full(n, eye_l[0], dtype=np.int64)
         cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' box, per frame
         order = np.array(tile_order(h, w))  # a writable copy: the kernel takes plain arrays
+        start = np.full(n, eye_l[0], dtype=np.int64)
+        prefix = None
+        if used == "float64" and tile_prefix:
+            # the tets every ray of a tile walks in common, certified once per tile
+            t0 = time.perf_counter()
+            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], dirs,
+                                          _tile_corners(h, w, PREFIX_TILE), w, PREFIX_TILE, cull)
+            timings["tile_prefix"] = time.perf_counter() - t0
         # one shared origin; rays traced in tile order, results in pixel order
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, seq=order, cull=cull)
+            dirs, start, np.full(n, np.inf), cap, seq=order, cull=cull, prefix=prefix)
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
@@ -337,6 +374,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         counters["primary_step_cap_hits"] = int((st == ST_CAP).sum())
         counters["start_searches"] = r["searched"]
         counters["kdop_culled"] = r["culled"]
+        if prefix is not None:  # the rays the k-DOP culls never take their tile's prefix
+            pre = prefix[0][:, 2][_tile_corners(h, w, PREFIX_TILE, pixels=True)]
+            counters["tile_prefix_steps"] = int(pre[r["steps"] > 0].sum())
         t, face, steps = r["t"], r["face"], r["steps"]
         hit = face >= 0
         # hit points from the walk's barycentrics (inside the hit triangle)

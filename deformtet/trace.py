@@ -41,6 +41,9 @@ F32_MAX_ROUNDING_REL = 2.0**-20
 #: the walk's rounding in either precision and far below anything that changes which rays cull.
 KDOP_MARGIN = {"float64": 2.0**-30, "float32": 2.0**-16}
 
+#: Longest tile prefix (tets shared by a tile's rays from the eye; see ``tile_prefixes``).
+TILE_PREFIX_MAX = 4096
+
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
 # the tets array, so they share the layout
 _TOPOLOGY_CACHE: dict = {}
@@ -353,15 +356,34 @@ def kdop_bounds(topo, pts, precision, origins) -> np.ndarray:
 
 
 _NO_KDOP = np.empty(0, np.float64)
+_NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64))
+
+
+def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull):
+    """The walk prefixes shared per image tile by rays from one eye (float64 walk only).
+
+    dirs (n, 3): the rays' directions, row-major pixels of an image ``width`` wide; corners
+    (nt, 4) int64: the ray indices of each tile's four corner rays (tiles of ``tile`` x ``tile``
+    pixels, row by row).  Every ray of a tile walks, from eye_tet (layout index), the tets its
+    tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  Returns the
+    ``prefix`` argument of ``_trace_prepared``: ((nt, 3) int64 (start tet, entry face, tets
+    before it) per tile, (width, tile, tiles per row)).
+    """
+    out = np.empty((len(corners), 3), np.int64)
+    c = np.ascontiguousarray(dirs[corners.reshape(-1)], dtype=np.float64)
+    _k._tile_prefixes(topo.rec, pts, float(eye[0]), float(eye[1]), float(eye[2]),
+                      int(eye_tet), c, cull, TILE_PREFIX_MAX, out)
+    return out, np.array([width, tile, -(-width // tile)], np.int64)
 
 
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
-                    ignore_tri=None, seq=None, cull=None, hull=None):
+                    ignore_tri=None, seq=None, cull=None, hull=None, prefix=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared); seq: tracing order or None;
     cull: the tets' early-exit masks for pts (``cull_masks``), None to compute them, False to
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
-    no k-DOP cull."""
+    no k-DOP cull; prefix: None, or the tiles' shared walk prefixes (``tile_prefixes``; the rays
+    must then be the row-major pixels they were computed for)."""
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
@@ -390,10 +412,11 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_bary = np.empty((n, 3), np.float64)
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
+    pt, pg = _NO_PREFIX if prefix is None else prefix
     searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
                                       dirs, start, start_face, ignore_tri, t_max, int(step_cap),
-                                      seq, cull, hull, out_t, out_face, out_steps, out_status,
-                                      out_tet, out_lface, out_bary, out_vid)
+                                      seq, cull, hull, pt, pg, out_t, out_face, out_steps,
+                                      out_status, out_tet, out_lface, out_bary, out_vid)
     sec = time.perf_counter() - t0
     return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
                 lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched),
@@ -470,19 +493,21 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
 
 def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start, t_max,
                      step_cap, start_face=None, ignore_tri=None, pass_origin=True, seq=None,
-                     cull=None, hull=None):
+                     cull=None, hull=None, prefix=None):
     """Trace, continue past surfaces at the origin, retry float32 failures in float64.
 
     origins (n, 3) or (1, 3) (one origin shared by all rays); seq: the tracing order (see
-    ``_walk_kernels._trace_rays``), None for 0..n-1; cull, hull: early-exit masks and k-DOP for
-    pts (see ``_trace_prepared``).  Returns (result dict, rays retried in float64, continuations past a
-    surface at the origin).
+    ``_walk_kernels._trace_rays``), None for 0..n-1; cull, hull, prefix: early-exit masks,
+    k-DOP and tile-prefix starts for pts (see ``_trace_prepared``; prefixes in float64 only).
+    Returns (result dict, rays retried in float64, continuations past a surface at the origin).
     """
+    if prefix is not None and precision != "float64":
+        raise ValueError("tile-prefix starts are certified for the float64 walk only")
     if cull is None:
         cull = _auto_cull(topo, pts, len(dirs))
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                         start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull,
-                        hull=hull)
+                        hull=hull, prefix=prefix)
     passed = 0
     if pass_origin:
         passed = _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max,

@@ -237,3 +237,88 @@ def test_gamma_encoding_by_thresholds_matches_the_formula():
     assert (np.abs(got - expect) <= 1).all()
     assert (np.abs(scaled[bad] - np.floor(scaled[bad]) - 0.5) < 1e-9).all()
     assert got.min() == 0 and got.max() == 255
+
+
+def _same_render(a, b):
+    for key in ("face", "depth", "steps", "image"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+    np.testing.assert_array_equal(a.shadowed, b.shadowed)
+
+
+def test_tile_prefixes_change_no_result(scene):
+    """Rays of a tile walk their certified common prefix once: faces, depths (to the bit), tets
+    visited and images must equal those of every ray walked from the eye."""
+    for cam in (CAM, Camera([0.3, 0.2, 1.9], [0.0, -0.5, 0.0], fov_deg=40, width=96,
+                            height=80)):
+        full = render(scene, cam, light=LIGHT, tile_prefix=False)
+        got = render(scene, cam, light=LIGHT)
+        _same_render(got, full)
+        assert full.counters["tile_prefix_steps"] == 0
+        assert got.counters["tile_prefix_steps"] > 0.05 * full.steps.sum()
+        assert got.lost == 0 and got.step_cap_hits == 0
+
+
+def test_tile_prefixes_on_a_degenerate_lattice():
+    """A Kuhn lattice seen from a lattice vertex along a lattice diagonal: many camera rays run
+    exactly through vertices and along edges and faces, where no sign can be certified for a
+    whole tile; the renders must still be identical, with and without the prefixes."""
+    from deformtet.study.extremes import kuhn_lattice
+
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = ((cen > 5) & (cen < 7)).all(axis=1).astype(int)
+    mesh = TetMesh.from_tets(pts, tets, labels)
+    for eye, target in (([1.0, 1.0, 1.0], [6.0, 6.0, 6.0]), ([6.0, 6.0, 1.0], [6.0, 6.0, 7.0]),
+                        ([1.5, 2.0, 1.0], [6.0, 6.0, 6.5])):
+        cam = Camera(eye, target, fov_deg=50, width=64, height=64)
+        full = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), tile_prefix=False)
+        got = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]))
+        _same_render(got, full)
+        assert got.lost == 0 and got.step_cap_hits == 0
+        assert (full.face >= 0).mean() > 0.05
+
+
+def test_tile_certificate_holds_inside_the_cone():
+    """_certified's sign holds for the walk's own edge sign on rays inside the corner cone."""
+    from deformtet import _walk_kernels as K
+
+    rng = np.random.default_rng(5)
+    n_cert = 0
+    for _ in range(300):
+        o = rng.normal(size=3)
+        P = np.ascontiguousarray(rng.normal(size=(2, 3)) * rng.uniform(0.1, 3.0))
+        axis = unit(rng.normal(size=3))
+        spread = rng.uniform(0.001, 0.3)
+        C = unit(axis + spread * rng.normal(size=(4, 3)))
+        s = K._certified(P.ravel(), 0, 1, o[0], o[1], o[2], np.ascontiguousarray(C), 0,
+                         K.TILE_MARGIN)
+        if s == 0:
+            continue
+        n_cert += 1
+        lam = rng.dirichlet(np.ones(4), size=200)
+        for d in unit(lam @ C):
+            kx, ky, kz, sx, sy, sz = K._ray_frame(d[0], d[1], d[2])
+            ok = (o[kx], o[ky], o[kz])
+            Xa, Ya = K._proj(P[0, kx], P[0, ky], P[0, kz], *ok, sx, sy, False)
+            Xb, Yb = K._proj(P[1, kx], P[1, ky], P[1, kz], *ok, sx, sy, False)
+            assert K._side(0, Xa, Ya, 1, Xb, Yb, False) == s
+    assert n_cert > 50
+
+
+def test_tile_prefix_stops_at_early_exit_bits(scene):
+    """A tile's prefix never crosses a face whose early-exit bits a ray of the tile may have:
+    with every bit set on every face no step is shared, with none some are."""
+    from deformtet import trace as tr
+    from deformtet.render import _tile_corners
+
+    topo = tr._topology(scene)
+    pts = topo.points(scene, "float64")
+    _, d = CAM.rays()
+    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
+    corners = _tile_corners(64, 64, 8)
+    free, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
+                               np.zeros(4 * topo.n_tets, np.uint8))
+    walled, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
+                                 np.full(4 * topo.n_tets, 0x3F, np.uint8))
+    assert free[:, 2].max() > 0
+    assert (walled[:, 2] == 0).all() and (walled[:, 0] == eye_l[0]).all()
