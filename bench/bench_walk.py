@@ -4,18 +4,19 @@
 
 Builds (or loads from the build cache) a constrained quality tetrahedralization of
 armadillo.off whose domain also contains the eye, frames the model with a pinhole camera, warms
-every kernel up, then times the walk's primary-ray trace (float64 and float32; rays in
-render()'s 16x16 tile order) and Embree's trace of the same rays in the same order, with 1 thread
-and with all threads.  Reported per configuration: tets visited per ray (all rays, and rays that
-hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
-repeat, the figure least disturbed by other processes on a shared machine), rays per second and
-the walk / Embree trace-time ratio (medians).  Tets per ray are also reported without the
-k-DOP ray cull and the early exit beyond the constrained faces' box (every miss walked to the
-domain boundary, as in the seed paper), and how many rays the k-DOP cull decides without a
-walk.  The load average is printed before and after: on a loaded machine every figure is
-pessimistic.  Also checks the full image against Embree
-(hit/miss agreement, float64 depth on the faces both report) and reports what float32 costs in
-depth.
+every kernel up, then times the walk's primary-ray trace (float64 and float32, rays in
+render()'s 16x16 tile order; float64 also with render()'s tile prefixes, their per-frame
+computation included in the time) and Embree's trace of the same rays in the same order, with
+1 thread and with all threads.  Reported per configuration: tets visited per ray (all rays, and
+rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from
+the fastest repeat, the figure least disturbed by other processes on a shared machine), rays
+per second and the walk / Embree trace-time ratio (medians).  Tets per ray are also reported
+without the k-DOP ray cull and the early exit beyond the constrained faces' box (every miss
+walked to the domain boundary, as in the seed paper), and how many rays the k-DOP cull decides
+without a walk.  The load average is printed before and after: on a loaded machine every
+figure is pessimistic.  Also checks the full image against Embree (hit/miss agreement, float64
+depth on the faces both report), that the tile prefixes change no result, and reports what
+float32 costs in depth.
 """
 from __future__ import annotations
 
@@ -98,11 +99,31 @@ def main(argv=None):
                                      cull=culls[prec] if cull is None else cull,
                                      hull=hulls[prec])
 
+    # render()'s tile prefixes (float64): rays in pixel order, traced in tile order; the
+    # prefixes are computed per frame and their time is added to the trace's
+    from deformtet.render import PREFIX_TILE, _tile_corners
+
+    _, d_px = cam.rays()
+    seq_px = np.array(order)
+    corners = _tile_corners(args.size, args.size, PREFIX_TILE)
+
+    def walk_prefix():
+        t_p = time.perf_counter()
+        pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
+                                 args.size, PREFIX_TILE, culls["float64"])
+        t_p = time.perf_counter() - t_p
+        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d_px, start, tmax,
+                                  trace.DEFAULT_STEP_CAP, seq=seq_px, cull=culls["float64"],
+                                  hull=hulls["float64"], prefix=pf)
+        r["seconds"] += t_p
+        return r
+
     es = EmbreeScene(mesh.points, mesh.surface_faces) if embree_ok else None
     es_fast = EmbreeScene(mesh.points, mesh.surface_faces, robust=False) if embree_ok else None
     # warm up every kernel (compilation is not timed)
     for p in trace.PRECISIONS:
         walk(p)
+    walk_prefix()
     if es is not None:
         es.intersect(o[:4096], d[:4096])
         es_fast.intersect(o[:4096], d[:4096])
@@ -128,13 +149,15 @@ def main(argv=None):
                     return scene.timings["trace"]
                 vals = [run_e() for _ in range(args.repeats)]
                 emb[name] = float(np.median(vals))
-        for prec in trace.PRECISIONS:
-            sec, fastest, r = _runs(lambda: walk(prec), args.repeats)
+        for prec in trace.PRECISIONS + ("prefix",):
+            sec, fastest, r = _runs(walk_prefix if prec == "prefix" else (lambda: walk(prec)),
+                                    args.repeats)
             steps = r["steps"].astype(np.int64)
             hit = r["face"] >= 0
             ratio = sec / emb["embree robust"] if emb else float("nan")
             results[(threads, prec)] = (sec, r)
-            print(f"{threads:>7} {'walk ' + prec:<18} {sec:>8.4f} {n / sec / 1e6:>8.2f} "
+            name = "walk f64 + prefixes" if prec == "prefix" else "walk " + prec
+            print(f"{threads:>7} {name:<18} {sec:>8.4f} {n / sec / 1e6:>8.2f} "
                   f"{steps.mean():>9.1f} {steps[hit].mean():>9.1f} "
                   f"{sec * threads / steps.sum() * 1e9:>13.2f} "
                   f"{fastest * threads / steps.sum() * 1e9:>10.2f} "
@@ -148,6 +171,11 @@ def main(argv=None):
     last = (args.threads or sorted({1, all_threads}))[-1]
     r64 = results[(last, "float64")][1]
     r32 = results[(last, "float32")][1]
+    rpf = results[(last, "prefix")][1]
+    same_pf = (np.array_equal(rpf["face"][order], r64["face"])
+               and np.array_equal(rpf["t"][order], r64["t"])
+               and np.array_equal(rpf["steps"][order], r64["steps"]))
+    print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
     st = r64["status"]
     full = walk("float64", cull=False)  # every miss walked to the domain boundary
     same = np.array_equal(full["face"], r64["face"]) and np.array_equal(full["t"], r64["t"])
