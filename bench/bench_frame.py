@@ -5,14 +5,16 @@
 
 For every ``box_cell`` (how finely the domain box faces are pre-divided on TetGen's path,
 ``deformtet.build``) the scene's mesh is built (cached) at its rest pose, then frame 0 is
-rendered with shadows under three walk variants: both culls on (the default), without the k-DOP
-ray cull (``trace.kdop_bounds``: rays missing the constrained faces' 26-plane bound are misses
-before any walk), and without either cull (also no early exit beyond the constrained faces' box,
-``trace.cull_masks``: every miss walked to the domain boundary). All the variants are rendered
-in turn inside each repeat, so they share the machine's conditions. The table shows medians of
-the render, primary-trace and shadow-trace times, tets per primary ray and shadow ray, the
-fraction of primary rays the k-DOP culls, and each row's render time relative to the first row.
-It also checks that every variant gives the same image as the first one of its mesh.
+rendered with shadows under four walk variants: everything on (the default: both culls and
+render's tile prefixes), without the tile prefixes (``render(tile_prefix=False)``), also
+without the k-DOP ray cull (``trace.kdop_bounds``: rays missing the constrained faces' 26-plane
+bound are misses before any walk), and without any cull (also no early exit beyond the
+constrained faces' box, ``trace.cull_masks``: every miss walked to the domain boundary). All
+the variants are rendered in turn inside each repeat, so they share the machine's conditions.
+The table shows medians of the render, primary-trace (with the tile prefixes' computation) and
+shadow-trace times, tets per primary ray and shadow ray, the fraction of primary rays the k-DOP
+culls, and each row's render time relative to the first row. It also checks that every variant
+gives the same image as the first one of its mesh.
 """
 from __future__ import annotations
 
@@ -62,14 +64,14 @@ def main(argv=None):
     def no_kdop(topo, pts, precision, origins):
         return np.empty(0, np.float64)
 
-    modes = ("both", "no k-DOP", "none")
+    modes = ("all", "no prefix", "no k-DOP", "none")
     variants = [(cell, mode) for cell in args.box_cells for mode in modes]
 
     def run(cell, mode):
-        trace.kdop_bounds = real_kdop if mode == "both" else no_kdop
+        trace.kdop_bounds = real_kdop if mode in ("all", "no prefix") else no_kdop
         trace.cull_masks = no_masks if mode == "none" else real_masks
         try:
-            return render(meshes[cell], cam, light=light)
+            return render(meshes[cell], cam, light=light, tile_prefix=mode == "all")
         finally:
             trace.cull_masks, trace.kdop_bounds = real_masks, real_kdop
 
@@ -80,7 +82,8 @@ def main(argv=None):
     for _ in range(args.repeats):
         for v in variants:
             r = run(*v)
-            rows[v].append((r.seconds, r.timings["primary"], r.timings["shadow"],
+            rows[v].append((r.seconds, r.timings["primary"] + r.timings["tile_prefix"],
+                            r.timings["shadow"],
                             float(r.steps.mean()),
                             r.counters["shadow_steps"] / max(1, r.counters["shadow_rays"]),
                             r.counters["kdop_culled"] / r.steps.size))
@@ -90,7 +93,7 @@ def main(argv=None):
 
     print(f"\n{Path(args.scene).name}, {args.size}x{args.size}, shadows, medians of "
           f"{args.repeats} (variants alternated); load average {os.getloadavg()[0]:.2f}")
-    hdr = (f"{'box_cell':>8} {'culls':>9} {'render ms':>10} {'primary ms':>11} "
+    hdr = (f"{'box_cell':>8} {'variant':>9} {'render ms':>10} {'primary ms':>11} "
            f"{'shadow ms':>10} {'tets/ray':>9} {'tets/shadow':>12} {'culled':>7} "
            f"{'vs first':>9} {'same image':>11}")
     print(hdr)
