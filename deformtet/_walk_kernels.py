@@ -989,6 +989,12 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, max_steps, out):
 # walk entering a tet through a face with ``mask & rmask != 0`` pierces that face at a convex
 # combination of its vertices, so strictly beyond the plane, and stays beyond it: a miss.  Only
 # comparisons of coordinates: exact, in either precision.
+#: widening of the box planes of the early-exit masks, relative to the largest |coordinate|:
+#: float64 and float32 walks (their projections round at 2^-53 and 2^-24 of that)
+BOX_MARGIN = 2.0**-30
+BOX_MARGIN_F32 = 2.0**-16
+
+
 @nb.njit(**_JIT)
 def _ray_cull_mask(dx, dy, dz):
     m = 0
@@ -1010,7 +1016,10 @@ def _ray_cull_mask(dx, dy, dz):
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _cull_masks(R2, pts, sv, out):
     """out[4 t + f]: the box planes face f of tet t lies strictly beyond (see above); the box is
-    that of the points sv (the vertices of the constrained faces).  No points: all zero."""
+    that of the points sv (the vertices of the constrained faces), widened by BOX_MARGIN (f64)
+    or BOX_MARGIN_F32 times the largest |coordinate| of pts: far above the walk's rounding, so a
+    ray the walk's signs send through such a face passes far from every constrained face.  No
+    points: all zero."""
     m = R2.shape[0]
     n = pts.shape[0]
     vm = np.zeros(n, np.uint8)
@@ -1022,6 +1031,14 @@ def _cull_masks(R2, pts, sv, out):
                 x = np.float64(pts[sv[q], a])
                 lo[a] = min(lo[a], x)
                 hi[a] = max(hi[a], x)
+        amax = 0.0
+        for v in range(n):
+            for a in range(3):
+                amax = max(amax, abs(np.float64(pts[v, a])))
+        wid = (BOX_MARGIN_F32 if _is_f32(pts) else BOX_MARGIN) * amax
+        for a in range(3):
+            lo[a] -= wid
+            hi[a] += wid
         for v in prange(n):
             mk = 0
             for a in range(3):

@@ -327,7 +327,8 @@ def cull_masks(topo, pts) -> np.ndarray:
     """(4 m,) uint8 early-exit masks per tet and local face for these points (layout order).
 
     Bit 2a (2a + 1) of entry ``4 t + f`` is set when the three vertices of face f of tet t all
-    lie above (below) the bounding box of the constrained faces along axis a.  A walk entering
+    lie above (below) the bounding box of the constrained faces along axis a, the box widened
+    by ``_walk_kernels.BOX_MARGIN`` of the largest coordinate (float32: ``BOX_MARGIN_F32``).  A walk entering
     a tet through such a face while moving away from that plane (or parallel to it) has nothing
     left to hit and ends as a miss.  Exact comparisons.
     """
