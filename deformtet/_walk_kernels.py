@@ -826,7 +826,7 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     origins (n, 3), or (1, 3): one origin shared by all rays.  seq (n,): the order in which the
     rays are traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
-    TM (4 m,) uint8: early-exit masks per tet and local face (``_cull_masks``; all zero walks
+    TM (4 m,) uint32: early-exit masks per tet and local face (``_cull_masks``; all zero walks
     every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces
     (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
     as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
@@ -930,21 +930,22 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, max_steps, out):
                 break
         if f < 0:
             continue
-        # the early-exit bits any ray of the tile may have (``_ray_cull_mask``): bit 2a unless
-        # every corner has d_a < 0 by a margin (then so has every ray of the cone), 2a + 1 unless
-        # every corner has d_a > 0
-        tmask = 0
-        for a in range(3):
+        # the early-exit bits any ray of the tile may have (``_ray_cull_mask``): bit 2p unless
+        # every corner has n_p . d < 0 by a margin (then so has every ray of the cone), 2p + 1
+        # unless every corner has n_p . d > 0
+        tmask = np.uint32(0)
+        for p in range(N_KDOP):
             neg = True
             pos = True
             for c in range(c0, c0 + 4):
                 lim = 1e-9 * (abs(C[c, 0]) + abs(C[c, 1]) + abs(C[c, 2]))
-                neg = neg and C[c, a] < -lim
-                pos = pos and C[c, a] > lim
+                dn = _kdop_dot(p, C[c, 0], C[c, 1], C[c, 2])
+                neg = neg and dn < -lim
+                pos = pos and dn > lim
             if not neg:
-                tmask |= 1 << (2 * a)
+                tmask |= np.uint32(1) << np.uint32(2 * p)
             if not pos:
-                tmask |= 2 << (2 * a)
+                tmask |= np.uint32(2) << np.uint32(2 * p)
         t = t0
         pre = 0
         while pre < max_steps:
@@ -982,71 +983,87 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, max_steps, out):
 
 
 # ----------------------------------------------------------------------------- early exit
-# A ray that is strictly beyond one of the six planes of the constrained faces' bounding box,
-# and does not move back towards it, has nothing left to hit.  Per vertex (per frame), bit 2a
-# is set when its coordinate a lies above the box and bit 2a+1 when below it; per tet face, the
-# AND over its three vertices; per ray, bit 2a when d_a >= 0 and bit 2a+1 when d_a <= 0.  A
-# walk entering a tet through a face with ``mask & rmask != 0`` pierces that face at a convex
-# combination of its vertices, so strictly beyond the plane, and stays beyond it: a miss.  Only
-# comparisons of coordinates: exact, in either precision.
-#: widening of the box planes of the early-exit masks, relative to the largest |coordinate|:
-#: float64 and float32 walks (their projections round at 2^-53 and 2^-24 of that)
+# A ray that is strictly beyond one of the 26 planes of the constrained faces' k-DOP (the axis
+# planes of their bounding box and the 20 diagonal planes, directions ``_KDOP_DIRS``), and does
+# not move back towards it, has nothing left to hit.  Per vertex (per frame), bit 2p is set when
+# n_p . v lies above the slab p and bit 2p + 1 when below it; per tet face, the AND over its
+# three vertices; per ray, bit 2p when n_p . d >= 0 and bit 2p + 1 when n_p . d <= 0 (each only
+# when certain).  A walk entering a tet through a face with ``mask & rmask != 0`` pierces that
+# face at a convex combination of its vertices, so beyond the plane, and stays beyond it: a
+# miss.  The slabs are widened far beyond every rounding (``BOX_MARGIN``), so the rule holds for
+# the rays the walk's rounded signs describe, in either precision.
+#: widening of the planes of the early-exit masks, relative to the largest |coordinate| (times
+#: 3 for the diagonal planes): float64 and float32 walks (their projections round at 2^-53 and
+#: 2^-24 of that)
 BOX_MARGIN = 2.0**-30
 BOX_MARGIN_F32 = 2.0**-16
+#: a ray's diagonal bit is set only when |fl(n . d)| exceeds this times |d|_1 (or n . d is
+#: exactly 0): the sign of n . d is then certain
+_DIR_SIGN_TOL = 2.0**-50
 
 
 @nb.njit(**_JIT)
 def _ray_cull_mask(dx, dy, dz):
-    m = 0
-    if dx >= 0.0:
-        m |= 1
-    if dx <= 0.0:
-        m |= 2
-    if dy >= 0.0:
-        m |= 4
-    if dy <= 0.0:
-        m |= 8
-    if dz >= 0.0:
-        m |= 16
-    if dz <= 0.0:
-        m |= 32
-    return np.uint8(m)
+    """Bits 2p / 2p + 1: n_p . d >= 0 / <= 0 for the 13 k-DOP directions (certainly)."""
+    m = np.uint32(0)
+    lim = _DIR_SIGN_TOL * (abs(dx) + abs(dy) + abs(dz))
+    for p in range(N_KDOP):
+        dn = _kdop_dot(p, dx, dy, dz)
+        if p < 3:
+            up = dn >= 0.0
+            down = dn <= 0.0
+        else:
+            zero = dn == 0.0 and _kdop_exact_zero(p, dx, dy, dz)
+            up = zero or dn > lim
+            down = zero or dn < -lim
+        if up:
+            m |= np.uint32(1) << np.uint32(2 * p)
+        if down:
+            m |= np.uint32(2) << np.uint32(2 * p)
+    return m
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _cull_masks(R2, pts, sv, out):
-    """out[4 t + f]: the box planes face f of tet t lies strictly beyond (see above); the box is
-    that of the points sv (the vertices of the constrained faces), widened by BOX_MARGIN (f64)
-    or BOX_MARGIN_F32 times the largest |coordinate| of pts: far above the walk's rounding, so a
-    ray the walk's signs send through such a face passes far from every constrained face.  No
-    points: all zero."""
+    """out[4 t + f]: the k-DOP planes face f of tet t lies beyond (see above); the k-DOP is that
+    of the points sv (the vertices of the constrained faces), widened by BOX_MARGIN (f64) or
+    BOX_MARGIN_F32 times the largest |coordinate| of pts (3 times that on the diagonals): far
+    above the walk's rounding, so a ray the walk's signs send through such a face passes far
+    from every constrained face.  No points: all zero."""
     m = R2.shape[0]
     n = pts.shape[0]
-    vm = np.zeros(n, np.uint8)
+    vm = np.zeros(n, np.uint32)
     if len(sv) > 0:
-        lo = np.full(3, np.inf)
-        hi = np.full(3, -np.inf)
+        lo = np.full(N_KDOP, np.inf)
+        hi = np.full(N_KDOP, -np.inf)
         for q in range(len(sv)):
-            for a in range(3):
-                x = np.float64(pts[sv[q], a])
-                lo[a] = min(lo[a], x)
-                hi[a] = max(hi[a], x)
+            x = np.float64(pts[sv[q], 0])
+            y = np.float64(pts[sv[q], 1])
+            z = np.float64(pts[sv[q], 2])
+            for p in range(N_KDOP):
+                w = _kdop_dot(p, x, y, z)
+                lo[p] = min(lo[p], w)
+                hi[p] = max(hi[p], w)
         amax = 0.0
         for v in range(n):
             for a in range(3):
                 amax = max(amax, abs(np.float64(pts[v, a])))
         wid = (BOX_MARGIN_F32 if _is_f32(pts) else BOX_MARGIN) * amax
-        for a in range(3):
-            lo[a] -= wid
-            hi[a] += wid
+        for p in range(N_KDOP):
+            wp = wid if p < 3 else 3.0 * wid
+            lo[p] -= wp
+            hi[p] += wp
         for v in prange(n):
-            mk = 0
-            for a in range(3):
-                x = np.float64(pts[v, a])
-                if x > hi[a]:
-                    mk |= 1 << (2 * a)
-                if x < lo[a]:
-                    mk |= 2 << (2 * a)
+            x = np.float64(pts[v, 0])
+            y = np.float64(pts[v, 1])
+            z = np.float64(pts[v, 2])
+            mk = np.uint32(0)
+            for p in range(N_KDOP):
+                w = _kdop_dot(p, x, y, z)
+                if w > hi[p]:
+                    mk |= np.uint32(1) << np.uint32(2 * p)
+                if w < lo[p]:
+                    mk |= np.uint32(2) << np.uint32(2 * p)
             vm[v] = mk
     for t in prange(m):
         m0 = vm[R2[t, 0]]

@@ -312,7 +312,7 @@ def _no_cull(topo) -> np.ndarray:
     """All-zero masks (no early exit), one shared array per topology (never written)."""
     z = getattr(topo, "_zero_masks", None)
     if z is None:
-        z = np.zeros(4 * topo.n_tets, np.uint8)
+        z = np.zeros(4 * topo.n_tets, np.uint32)
         topo._zero_masks = z
     return z
 
@@ -324,15 +324,16 @@ def _auto_cull(topo, pts, n_rays):
 
 
 def cull_masks(topo, pts) -> np.ndarray:
-    """(4 m,) uint8 early-exit masks per tet and local face for these points (layout order).
+    """(4 m,) uint32 early-exit masks per tet and local face for these points (layout order).
 
-    Bit 2a (2a + 1) of entry ``4 t + f`` is set when the three vertices of face f of tet t all
-    lie above (below) the bounding box of the constrained faces along axis a, the box widened
-    by ``_walk_kernels.BOX_MARGIN`` of the largest coordinate (float32: ``BOX_MARGIN_F32``).  A walk entering
+    Bit 2p (2p + 1) of entry ``4 t + f`` is set when the three vertices of face f of tet t all
+    lie above (below) the slab p of the constrained faces' 26-plane k-DOP (directions
+    ``_walk_kernels._KDOP_DIRS``: p < 3 are the bounding box's axes), the slabs widened by
+    ``_walk_kernels.BOX_MARGIN`` of the largest coordinate (float32: ``BOX_MARGIN_F32``).  A walk entering
     a tet through such a face while moving away from that plane (or parallel to it) has nothing
     left to hit and ends as a miss.  Exact comparisons.
     """
-    out = np.empty(4 * topo.n_tets, np.uint8)
+    out = np.empty(4 * topo.n_tets, np.uint32)
     _k._cull_masks(topo.rec, pts, topo.surf_verts, out)
     return out
 
