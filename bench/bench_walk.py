@@ -5,8 +5,8 @@
 Builds (or loads from the build cache) a constrained quality tetrahedralization of
 armadillo.off whose domain also contains the eye, frames the model with a pinhole camera, warms
 every kernel up, then times the walk's primary-ray trace (float64 and float32, rays in
-render()'s 16x16 tile order; float64 also with render()'s tile prefixes, their per-frame
-computation included in the time) and Embree's trace of the same rays in the same order, with
+render()'s 16x16 tile order, the ray arrays permuted into that order as render() does; float64
+also with render()'s tile prefixes, their per-frame computation included in the time) and Embree's trace of the same rays in the same order, with
 1 thread and with all threads.  Reported per configuration: tets visited per ray (all rays, and
 rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from
 the fastest repeat, the figure least disturbed by other processes on a shared machine), rays
@@ -99,21 +99,21 @@ def main(argv=None):
                                      cull=culls[prec] if cull is None else cull,
                                      hull=hulls[prec])
 
-    # render()'s tile prefixes (float64): rays in pixel order, traced in tile order; the
-    # prefixes are computed per frame and their time is added to the trace's
+    # render()'s tile prefixes (float64), computed per frame (their time is added to the
+    # trace's); the rays in tile order as above, mapped to their pixels for the prefix tiles
     from deformtet.render import PREFIX_TILE, _tile_corners
 
     _, d_px = cam.rays()
-    seq_px = np.array(order)
+    order_w = np.array(order, dtype=np.int64)
     corners = _tile_corners(args.size, args.size, PREFIX_TILE)
 
     def walk_prefix():
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
-                                 args.size, PREFIX_TILE, culls["float64"])
+                                 args.size, PREFIX_TILE, culls["float64"], pixels=order_w)
         t_p = time.perf_counter() - t_p
-        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d_px, start, tmax,
-                                  trace.DEFAULT_STEP_CAP, seq=seq_px, cull=culls["float64"],
+        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
+                                  trace.DEFAULT_STEP_CAP, cull=culls["float64"],
                                   hull=hulls["float64"], prefix=pf)
         r["seconds"] += t_p
         return r
@@ -150,8 +150,8 @@ def main(argv=None):
                 vals = [run_e() for _ in range(args.repeats)]
                 emb[name] = float(np.median(vals))
         for prec in trace.PRECISIONS + ("prefix",):
-            sec, fastest, r = _runs(walk_prefix if prec == "prefix" else (lambda: walk(prec)),
-                                    args.repeats)
+            fn = walk_prefix if prec == "prefix" else (lambda: walk(prec))
+            sec, fastest, r = _runs(fn, args.repeats)
             steps = r["steps"].astype(np.int64)
             hit = r["face"] >= 0
             ratio = sec / emb["embree robust"] if emb else float("nan")
@@ -172,9 +172,8 @@ def main(argv=None):
     r64 = results[(last, "float64")][1]
     r32 = results[(last, "float32")][1]
     rpf = results[(last, "prefix")][1]
-    same_pf = (np.array_equal(rpf["face"][order], r64["face"])
-               and np.array_equal(rpf["t"][order], r64["t"])
-               and np.array_equal(rpf["steps"][order], r64["steps"]))
+    same_pf = (np.array_equal(rpf["face"], r64["face"]) and np.array_equal(rpf["t"], r64["t"])
+               and np.array_equal(rpf["steps"], r64["steps"]))
     print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
     st = r64["status"]
     full = walk("float64", cull=False)  # every miss walked to the domain boundary

@@ -185,3 +185,30 @@ def shadow_starts(idx, bary, vid, pts, light, bary_min, out_o, out_d, out_dist):
         for q in range(3):
             out_o[k, q] = b0 * pts[a, q] + b1 * pts[b, q] + b2 * pts[c, q]
         _toward(light, out_o, k, out_d, out_dist, k)
+
+
+@nb.njit(parallel=True, cache=True)
+def to_pixel_order(order, rgb, t, face, steps, shadowed, use_shadowed, o_rgb, o_t, o_face,
+                   o_steps, o_shadowed):
+    """o_x[order[k]] = x[k] for the per-ray results of a render traced in tile order (one pass
+    over the rays instead of one scattered numpy assignment per array)."""
+    for k in nb.prange(len(order)):
+        i = order[k]
+        o_t[i] = t[k]
+        o_face[i] = face[k]
+        o_steps[i] = steps[k]
+        o_rgb[i, 0] = rgb[k, 0]
+        o_rgb[i, 1] = rgb[k, 1]
+        o_rgb[i, 2] = rgb[k, 2]
+        if use_shadowed:
+            o_shadowed[i] = shadowed[k]
+
+
+@nb.njit(parallel=True, cache=True)
+def gather_rows(order, src, out):
+    """out[k] = src[order[k]] for (n, 3) rows (the camera rays in tile order)."""
+    for k in nb.prange(len(order)):
+        i = order[k]
+        out[k, 0] = src[i, 0]
+        out[k, 1] = src[i, 1]
+        out[k, 2] = src[i, 2]

@@ -684,7 +684,7 @@ def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status,
 
 @nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                 step_cap, seq, TM, KD, PT, PG, lo, hi, out_t, out_face, out_steps,
+                 step_cap, seq, TM, KD, PT, PG, PX, lo, hi, out_t, out_face, out_steps,
                  out_status, out_tet, out_lface, out_bary, out_vid):
     """Rays seq[lo:hi], one after another (see ``_trace_rays``).  Returns (start searches,
     rays culled by the k-DOP).
@@ -702,6 +702,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     pw = PG[0]  # tile prefixes: image width, tile side, tiles per row
     ptile = PG[1]
     pnt = PG[2]
+    use_px = PX.shape[0] > 0
     shared = origins.shape[0] == 1  # one origin for every ray (a pinhole camera)
     AB = np.empty(2 * N_KDOP)
     if use_kd and shared:
@@ -722,8 +723,9 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         t0 = np.int64(start[i])
         ef = np.int64(start_face[i])
         npre = 0
-        if use_pre:  # the ray's tile (rays are row-major pixels) and its shared prefix
-            tl = ((i // pw) // ptile) * pnt + (i % pw) // ptile
+        if use_pre:  # the ray's tile (from its row-major pixel) and its shared prefix
+            px = PX[i] if use_px else i
+            tl = ((px // pw) // ptile) * pnt + (px % pw) // ptile
             if PT[tl, 2] > 0:
                 t0 = PT[tl, 0]
                 ef = PT[tl, 1]
@@ -819,7 +821,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, seq, TM, KD, PT, PG, out_t, out_face, out_steps, out_status,
+                step_cap, seq, TM, KD, PT, PG, PX, out_t, out_face, out_steps, out_status,
                 out_tet, out_lface, out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
@@ -832,7 +834,8 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
     rays start their own walks in, the local face they entered it through and the tets visited
     before it (added to their steps; 0: no prefix), or an empty array for none; PG: (image width,
-    tile side, tiles per row), rays being row-major pixels.  A prefixed ray whose own signs do
+    tile side, tiles per row); PX (n,): the row-major pixel of each ray, or empty when ray i is
+    pixel i.  A prefixed ray whose own signs do
     not confirm its tile's start (not expected) starts at start[i] instead.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
@@ -850,7 +853,7 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
         hi = min(n, lo + _CHUNK)
         searched[c], culled[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start,
                                               start_face, ignore_tri, t_max, step_cap, seq, TM,
-                                              KD, PT, PG, lo, hi, out_t, out_face,
+                                              KD, PT, PG, PX, lo, hi, out_t, out_face,
                                               out_steps, out_status, out_tet, out_lface,
                                               out_bary, out_vid)
     return searched.sum(), culled.sum()

@@ -65,6 +65,34 @@ def _tile_order(height: int, width: int, tile: int) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _tile_order_writable(height: int, width: int) -> np.ndarray:
+    """:func:`tile_order` as a writable int64 array (the kernels take plain arrays); private
+    and cached, never written."""
+    return np.array(tile_order(height, width), dtype=np.int64)
+
+
+@functools.lru_cache(maxsize=8)
+def _prefix_tile_of_ray(height: int, width: int) -> np.ndarray:
+    """The prefix tile (``PREFIX_TILE``) of every ray in tile order.  Read-only, cached."""
+    out = _tile_corners(height, width, PREFIX_TILE, pixels=True)[tile_order(height, width)]
+    out.flags.writeable = False
+    return out
+
+
+def _to_pixel_order(order, rgb, t, face, steps, shadowed):
+    """A render's per-ray results in tile order (``order[k]`` is the pixel of ray k) back in
+    pixel order; shadowed may be None."""
+    t = np.ascontiguousarray(t, np.float64)
+    face = np.ascontiguousarray(face, np.int64)
+    steps = np.ascontiguousarray(steps, np.int32)
+    out = (np.empty_like(rgb), np.empty_like(t), np.empty_like(face), np.empty_like(steps),
+           np.empty(len(t) if shadowed is not None else 1, np.bool_))
+    sh = np.zeros(1, np.bool_) if shadowed is None else np.ascontiguousarray(shadowed)
+    _sk.to_pixel_order(order, rgb, t, face, steps, sh, shadowed is not None, *out)
+    return out[0], out[1], out[2], out[3], (None if shadowed is None else out[4])
+
+
 @functools.lru_cache(maxsize=16)
 def _tile_corners(height: int, width: int, tile: int = TILE, pixels: bool = False):
     """(nt, 4) int64 row-major indices of each tile's corner pixels, tiles numbered row by row
@@ -353,19 +381,24 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
         cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' box, per frame
-        order = np.array(tile_order(h, w))  # a writable copy: the kernel takes plain arrays
+        # the rays in tile order: neighbouring rays walk the same tets one after another, and the
+        # kernel reads and writes its arrays in order (scattered writes cost 11% of the trace);
+        # every per-ray array stays in tile order until the results are put back in pixel order
+        order = _tile_order_writable(h, w)
+        pixel_dirs, dirs = dirs, np.empty_like(dirs)
+        _sk.gather_rows(order, pixel_dirs, dirs)
         start = np.full(n, eye_l[0], dtype=np.int64)
         prefix = None
         if used == "float64" and tile_prefix:
             # the tets every ray of a tile walks in common, certified once per tile
             t0 = time.perf_counter()
-            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], dirs,
-                                          _tile_corners(h, w, PREFIX_TILE), w, PREFIX_TILE, cull)
+            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], pixel_dirs,
+                                          _tile_corners(h, w, PREFIX_TILE), w, PREFIX_TILE, cull,
+                                          pixels=order)
             timings["tile_prefix"] = time.perf_counter() - t0
-        # one shared origin; rays traced in tile order, results in pixel order
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, seq=order, cull=cull, prefix=prefix)
+            dirs, start, np.full(n, np.inf), cap, cull=cull, prefix=prefix)
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
@@ -375,8 +408,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         counters["start_searches"] = r["searched"]
         counters["kdop_culled"] = r["culled"]
         if prefix is not None:  # the rays the k-DOP culls never take their tile's prefix
-            pre = prefix[0][:, 2][_tile_corners(h, w, PREFIX_TILE, pixels=True)]
-            counters["tile_prefix_steps"] = int(pre[r["steps"] > 0].sum())
+            walked = np.bincount(_prefix_tile_of_ray(h, w)[r["steps"] > 0],
+                                 minlength=len(prefix[0]))
+            counters["tile_prefix_steps"] = int(walked @ prefix[0][:, 2])
         t, face, steps = r["t"], r["face"], r["steps"]
         hit = face >= 0
         # hit points from the walk's barycentrics (inside the hit triangle)
@@ -402,10 +436,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     visible = None
     if shadows:
         visible = np.ones(n, dtype=bool)
-        if accelerator is None:
-            idx = order[lit[order]]  # lit pixels in tile order: neighbours walk the same tets
-        else:
-            idx = np.flatnonzero(lit)
+        idx = np.flatnonzero(lit)  # (walk: in tile order, so neighbours walk the same tets)
         counters["shadow_rays"] = int(len(idx))
         if len(idx):
             if accelerator is None:
@@ -442,6 +473,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     t0 = time.perf_counter()
     rgb = shade(face, normals, ldir, visible, surface_ids=mesh.surface_ids,
                 light_intensity=light.intensity)
+    shadowed = None if visible is None else lit & ~visible
+    if accelerator is None:  # tile order back to pixel order
+        rgb, t, face, steps, shadowed = _to_pixel_order(order, rgb, t, face, steps, shadowed)
     cost = None
     if cost_image and not (accelerator is not None and (steps < 0).all()):
         cost = cost_to_rgb(steps.reshape(h, w), cost_vmax)
@@ -454,5 +488,5 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         face=np.asarray(face, np.int64).reshape(h, w),
         steps=np.asarray(steps, np.int32).reshape(h, w), lost=lost, step_cap_hits=capped,
         seconds=time.perf_counter() - t_start, cost=cost,
-        shadowed=None if visible is None else (lit & ~visible).reshape(h, w), timings=timings,
+        shadowed=None if shadowed is None else shadowed.reshape(h, w), timings=timings,
         counters=counters, eye_tet=eye_tet)

@@ -358,24 +358,26 @@ def kdop_bounds(topo, pts, precision, origins) -> np.ndarray:
 
 
 _NO_KDOP = np.empty(0, np.float64)
-_NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64))
+_NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64), np.empty(0, np.int64))
 
 
-def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull):
+def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, pixels=None):
     """The walk prefixes shared per image tile by rays from one eye (float64 walk only).
 
     dirs (n, 3): the rays' directions, row-major pixels of an image ``width`` wide; corners
     (nt, 4) int64: the ray indices of each tile's four corner rays (tiles of ``tile`` x ``tile``
     pixels, row by row).  Every ray of a tile walks, from eye_tet (layout index), the tets its
-    tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  Returns the
-    ``prefix`` argument of ``_trace_prepared``: ((nt, 3) int64 (start tet, entry face, tets
-    before it) per tile, (width, tile, tiles per row)).
+    tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  pixels (n,)
+    int64: when the rays to trace are not in pixel order, the pixel of each (dirs stays in pixel
+    order).  Returns the ``prefix`` argument of ``_trace_prepared``: ((nt, 3) int64 (start tet,
+    entry face, tets before it) per tile, (width, tile, tiles per row), pixels or empty).
     """
     out = np.empty((len(corners), 3), np.int64)
     c = np.ascontiguousarray(dirs[corners.reshape(-1)], dtype=np.float64)
     _k._tile_prefixes(topo.rec, pts, float(eye[0]), float(eye[1]), float(eye[2]),
                       int(eye_tet), c, cull, TILE_PREFIX_MAX, out)
-    return out, np.array([width, tile, -(-width // tile)], np.int64)
+    px = np.empty(0, np.int64) if pixels is None else np.ascontiguousarray(pixels, np.int64)
+    return out, np.array([width, tile, -(-width // tile)], np.int64), px
 
 
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
@@ -385,7 +387,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
     no k-DOP cull; prefix: None, or the tiles' shared walk prefixes (``tile_prefixes``; the rays
-    must then be the row-major pixels they were computed for)."""
+    must be the pixels they were computed for: in pixel order, or mapped by its ``pixels``)."""
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
@@ -414,10 +416,10 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_bary = np.empty((n, 3), np.float64)
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
-    pt, pg = _NO_PREFIX if prefix is None else prefix
+    pt, pg, px = _NO_PREFIX if prefix is None else prefix
     searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
                                       dirs, start, start_face, ignore_tri, t_max, int(step_cap),
-                                      seq, cull, hull, pt, pg, out_t, out_face, out_steps,
+                                      seq, cull, hull, pt, pg, px, out_t, out_face, out_steps,
                                       out_status, out_tet, out_lface, out_bary, out_vid)
     sec = time.perf_counter() - t0
     return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
