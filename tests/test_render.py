@@ -322,3 +322,38 @@ def test_tile_prefix_stops_at_early_exit_bits(scene):
                                     np.full(4 * topo.n_tets, 2**26 - 1, np.uint32))
     assert free[:, 2].max() > 0
     assert (walled[:, 2] == 0).all() and (walled[:, 0] == eye_l[0]).all()
+
+
+def test_unconfirmed_prefix_start_falls_back_to_the_eye(scene):
+    """A ray whose own signs do not confirm its tile's prefix start walks from the eye instead:
+    corrupt every tile's start to the eye's tet entered through face j, 7 tets after the eye.
+    Rays that do enter the eye's tet through j (behind the eye) confirm it and walk on from its
+    exit (the same walk, 7 tets more); every other ray must fall back: same faces and depths."""
+    from deformtet import trace as tr
+    from deformtet.render import _tile_corners
+
+    topo = tr._topology(scene)
+    pts = topo.points(scene, "float64")
+    _, d = CAM.rays()
+    n = len(d)
+    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
+    start = np.full(n, eye_l[0], np.int64)
+    tmax = np.full(n, np.inf)
+    eye = np.ascontiguousarray(CAM.eye[None, :])
+    full = tr._trace_prepared(topo, pts, "float64", eye, d, start, tmax, tr.DEFAULT_STEP_CAP)
+    nt = len(_tile_corners(64, 64, 8))
+    walked = full["steps"] > 0
+    confirmed = np.zeros(n, int)
+    for j in range(4):
+        bad = np.tile(np.array([[eye_l[0], j, 7]], np.int64), (nt, 1))
+        got = tr._trace_prepared(topo, pts, "float64", eye, d, start, tmax, tr.DEFAULT_STEP_CAP,
+                                 prefix=(bad, np.array([64, 8, 8], np.int64),
+                                         np.empty(0, np.int64)))
+        np.testing.assert_array_equal(got["face"], full["face"])
+        np.testing.assert_array_equal(got["t"], full["t"])
+        extra = got["steps"] - full["steps"]
+        assert set(np.unique(extra[walked])) <= {0, 7}
+        confirmed += extra == 7
+    # each ray's line enters the eye's tet through exactly one face: one j confirms, three fall
+    # back
+    assert (confirmed[walked] == 1).all()
