@@ -335,8 +335,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         again in float64 from their start (``counters["float32_retried"]``).  ``"rays"`` only
         retries rays; False gives the raw float32 walk (both for measurements).
     tile_prefix : bool, default True
-        float64 walk: the tets that every camera ray of a 16 x 16 tile walks in common (each
-        step certified for the tile's whole cone of rays) are walked once per tile; the rays
+        float64 walk: the tets that every camera ray of an 8 x 8 pixel tile (``PREFIX_TILE``)
+        walks in common (each step certified for the tile's whole cone of rays) are walked once
+        per tile; the rays
         start their own walks where the tile's rays part (``counters["tile_prefix_steps"]``,
         included in ``steps``).  The results are the same; False walks every ray from the eye
         (for measurements and tests).
@@ -380,7 +381,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         _, eye_l = _trace._start_tets(topo, pts64, camera.eye[None, :], start_tet)
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
-        cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' box, per frame
+        cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' k-DOP, per frame
         # the rays in tile order: neighbouring rays walk the same tets one after another, and the
         # kernel reads and writes its arrays in order (scattered writes cost 11% of the trace);
         # every per-ray array stays in tile order until the results are put back in pixel order
