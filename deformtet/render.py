@@ -337,10 +337,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     tile_prefix : bool, default True
         float64 walk: the tets that every camera ray of an 8 x 8 pixel tile (``PREFIX_TILE``)
         walks in common (each step certified for the tile's whole cone of rays) are walked once
-        per tile; the rays
-        start their own walks where the tile's rays part (``counters["tile_prefix_steps"]``,
-        included in ``steps``).  The results are the same; False walks every ray from the eye
-        (for measurements and tests).
+        per tile; the rays start their own walks where the tile's rays part
+        (``counters["tile_prefix_steps"]``, included in ``steps``).  The results are the same;
+        False walks every ray from the eye (for measurements and tests).
 
     Returns
     -------
