@@ -233,6 +233,14 @@ def _proj(px, py, pz, okx, oky, okz, sx, sy, exact32):
 
 
 @nb.njit(**_JIT)
+def _proj_at(P, v, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32):
+    """``_proj`` of vertex v (uint64 id) of the flat point array P, axes permuted to (ukx, uky,
+    ukz) (uint64)."""
+    b = v * _U3
+    return _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+
+
+@nb.njit(**_JIT)
 def _hit(ip, Xp, Yp, zp, iq, Xq, Yq, zq, ir, Xr, Yr, zr):
     """Distance and barycentrics (of p, q, r) on a pierced face, from its three edge values."""
     U = _edge_value(iq, Xq, Yq, ir, Xr, Yr)
@@ -589,12 +597,9 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ek, i
             i0, i1 = z, y
         else:
             i0, i1 = x, z
-    b = i0 * _U3
-    X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-    b = i1 * _U3
-    X1, Y1 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-    b = i2 * _U3
-    X2, Y2 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+    X0, Y0 = _proj_at(P, i0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+    X1, Y1 = _proj_at(P, i1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+    X2, Y2 = _proj_at(P, i2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
     code = np.int64(R[rb + _U4 + uf])
     steps = 1
     status = ST_MISS
@@ -750,14 +755,10 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             j1 = np.uint64(R[rb + _U1])
             j2 = np.uint64(R[rb + _U2])
             j3 = np.uint64(R[rb + _U3])
-            b = j0 * _U3
-            X0, Y0 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-            b = j1 * _U3
-            X1, Y1 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-            b = j2 * _U3
-            X2, Y2 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
-            b = j3 * _U3
-            X3, Y3 = _proj(P[b + ukx], P[b + uky], P[b + ukz], okx, oky, okz, sx, sy, exact32)
+            X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+            X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+            X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+            X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
             ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
             t = t0
             if ef >= 0:

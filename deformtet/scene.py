@@ -176,12 +176,11 @@ def required_domain(scene: Scene, n_sample: int = 20000, seed: int = 0) -> np.nd
     times = (np.linspace(float(scene.t0), float(scene.t1), SWEEP_SAMPLES) if span
              else frame_times)
     box_lo, box_hi = p.min(axis=0), p.max(axis=0)
-    for t_prev, t in zip(times[:-1], times[1:]):
-        if scene.field is None:
-            break  # nothing moves but the camera
-        p = fields.advect(scene.field, p, t_prev, t)
-        box_lo = np.minimum(box_lo, p.min(axis=0))
-        box_hi = np.maximum(box_hi, p.max(axis=0))
+    if scene.field is not None:  # otherwise nothing moves but the camera
+        for t_prev, t in zip(times[:-1], times[1:]):
+            p = fields.advect(scene.field, p, t_prev, t)
+            box_lo = np.minimum(box_lo, p.min(axis=0))
+            box_hi = np.maximum(box_hi, p.max(axis=0))
     for t in times:
         eye, target = scene.eye_target(t)
         box_lo = np.minimum(box_lo, np.minimum(eye, target))

@@ -329,9 +329,10 @@ def cull_masks(topo, pts) -> np.ndarray:
     Bit 2p (2p + 1) of entry ``4 t + f`` is set when the three vertices of face f of tet t all
     lie above (below) the slab p of the constrained faces' 26-plane k-DOP (directions
     ``_walk_kernels._KDOP_DIRS``: p < 3 are the bounding box's axes), the slabs widened by
-    ``_walk_kernels.BOX_MARGIN`` of the largest coordinate (float32: ``BOX_MARGIN_F32``).  A walk entering
-    a tet through such a face while moving away from that plane (or parallel to it) has nothing
-    left to hit and ends as a miss.  Exact comparisons.
+    ``_walk_kernels.BOX_MARGIN`` of the largest coordinate (float32: ``BOX_MARGIN_F32``) so
+    that no rounding can mark a face beyond that is not.  A walk entering a tet through such a
+    face while moving away from that plane (or parallel to it) has nothing left to hit and
+    ends as a miss.
     """
     out = np.empty(4 * topo.n_tets, np.uint32)
     _k._cull_masks(topo.rec, pts, topo.surf_verts, out)
@@ -712,8 +713,8 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
         without walking (``culled``; see :func:`kdop_bounds`).  False walks every ray (for
         measurements and tests; the results are the same).
     early_exit : bool, default True
-        Also stop a walk once it is beyond the constrained faces' bounding box and moving away
-        (:func:`cull_masks`).  False, which also turns ``kdop`` off, walks every ray to its end
+        Also stop a walk once it is beyond a plane of the constrained faces' k-DOP and moving
+        away (:func:`cull_masks`).  False, which also turns ``kdop`` off, walks every ray to its end
         (the seed paper's count of tets per ray); the results are the same.
 
     Returns
