@@ -12,8 +12,10 @@ The walk decides everything from the sign of one 2D edge function per edge,
 which is the Plücker side product of the ray and the edge up to a positive factor (a scalar triple
 product ``d . ((a - o) x (b - o))`` in the sheared frame):
 
-- it is evaluated with the lower global vertex index first and negated otherwise, so the two tets
-  of a face and all tets around an edge use the same value;
+- it is the same number for the two tets of a face and for all tets around an edge: the
+  floating-point stage is exactly antisymmetric (``fl(X_a Y_b) = fl(Y_b X_a)`` and
+  ``fl(u - v) = -fl(v - u)``), so it equals the evaluation with the lower global vertex index
+  first, negated otherwise, which the exact stages below use explicitly;
 - its sign is exact for the projected (floating-point) positions: a floating-point filter
   certifies almost every sign; the rest are decided with error-free products (Dekker / Shewchuk
   expansions) -- for the float32 path the projected coordinates are float32, so the float64
@@ -33,9 +35,10 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
 from numba import prange
 from numba.core import types
-from numba.extending import overload
+from numba.extending import intrinsic, overload
 
 from .predicates import _orient_filter_one
 
@@ -72,6 +75,20 @@ def _is_f32(a):
 def _is_f32_jit(a):
     is32 = isinstance(a, types.Array) and a.dtype == types.float32
     return lambda a: is32
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c with a single rounding (``llvm.fma``: one instruction where the CPU has FMA, a
+    correctly rounded library call otherwise, so the value is the same on every machine)."""
+    sig = a(a, b, c)
+
+    def codegen(context, builder, signature, args):
+        t = args[0].type
+        fn = builder.module.declare_intrinsic("llvm.fma", [t], ir.FunctionType(t, [t, t, t]))
+        return builder.call(fn, args)
+
+    return sig, codegen
 
 
 # ----------------------------------------------------------------------------- exact 2D sign
@@ -147,31 +164,36 @@ def _slow_sign(ux, uy, vx, vy, exact32):
 
 
 @nb.njit(**_JIT)
-def _side(ia, ax, ay, ib, bx, by, exact32):
-    """sigma(a, b): exact, never-zero sign of the ray against the edge a -> b.
+def _side_slow(ia, ax, ay, ib, bx, by, exact32):
+    """``_side`` when the filter is undecided: ``_slow_sign`` in canonical order (the lower global
+    vertex id first, the sign flipped otherwise), so every tet around the edge gets the same
+    answer."""
+    if ia > ib:
+        return -_slow_sign(bx, by, ax, ay, exact32)
+    return _slow_sign(ax, ay, bx, by, exact32)
 
-    Evaluated with the lower global vertex id first and the sign flipped otherwise, so every
-    tet around the edge gets the same answer; antisymmetric by construction.  The canonical swap
-    is written as selects (the order of two vertex ids is not predictable by a branch predictor).
+
+@nb.njit(inline="always", **_JIT)
+def _side(ia, ax, ay, ib, bx, by, exact32):
+    """sigma(a, b): exact, never-zero sign of the ray against the edge a -> b; antisymmetric.
+
+    Filter: with p1 = fl(a_x b_y) and p2 = fl(a_y b_x), the sign of E is that of p1 - p2 when
+    |fl(p1 - p2)| exceeds ERR_SIDE (|p1| + |p2|) (float32 coordinates: whenever p1 != p2, the
+    products being exact).  Swapping a and b swaps p1 and p2 exactly, so this stage needs no
+    canonical order.  The sign is taken from ``p1 > p2`` rather than from the difference: the
+    branch on it (the walk's unpredictable one) then waits for the two products only, while the
+    filter's own branch, almost always taken, waits for the bound.  Inlined at numba's level
+    (``inline="always"``): LLVM does not inline it into the walk's loop by itself, as it has many
+    callers, and a call there costs about a quarter of the trace time.
     """
-    sw = ia > ib
-    ux = bx if sw else ax
-    uy = by if sw else ay
-    vx = ax if sw else bx
-    vy = ay if sw else by
-    p1 = ux * vy
-    p2 = uy * vx
-    e = p1 - p2
+    p1 = ax * by
+    p2 = ay * bx
     if exact32:
-        # float32 coordinates: the float64 products are exact and one subtraction keeps the sign
-        bound = 0.0
-    else:
-        bound = ERR_SIDE * (abs(p1) + abs(p2))
-    # the sign as arithmetic (set-on-compare), not as two unpredictable branches
-    s = np.int64(e > bound) - np.int64(e < -bound)
-    if s == 0:
-        s = _slow_sign(ux, uy, vx, vy, exact32)
-    return -s if sw else s
+        if p1 != p2:
+            return 1 if p1 > p2 else -1
+    elif abs(p1 - p2) > ERR_SIDE * (abs(p1) + abs(p2)):
+        return 1 if p1 > p2 else -1
+    return _side_slow(ia, ax, ay, ib, bx, by, exact32)
 
 
 @nb.njit(**_JIT)
@@ -218,7 +240,9 @@ def _pick(k, x, y, z):
 def _proj(px, py, pz, okx, oky, okz, sx, sy, exact32):
     """Projected 2D position of vertex p (coordinates permuted to kx, ky, kz) for the ray.
 
-    float64: ``X = (p_x - o_x) - s_x (p_z - o_z)``.  float32 (exact32): the same in float32
+    float64: ``X = (p_x - o_x) - s_x (p_z - o_z)`` with the product and the last subtraction
+    fused (one rounding: an FMA, which also shortens the walk's dependent chain from a loaded
+    vertex to its edge signs).  float32 (exact32): the same in float32
     arithmetic on the float32 vertex, with the ray origin and shear rounded to float32 (a
     deterministic function of vertex and ray, as consistency requires), so X and Y are float32
     numbers whose float64 products are exact.
@@ -229,7 +253,7 @@ def _proj(px, py, pz, okx, oky, okz, sx, sy, exact32):
         Y = (np.float32(py) - np.float32(oky)) - np.float32(sy) * az
         return np.float64(X), np.float64(Y)
     az = pz - okz
-    return (px - okx) - sx * az, (py - oky) - sy * az
+    return _fma(-sx, az, px - okx), _fma(-sy, az, py - oky)
 
 
 @nb.njit(**_JIT)
