@@ -5,8 +5,9 @@
 Builds (or loads from the build cache) a constrained quality tetrahedralization of
 armadillo.off whose domain also contains the eye, frames the model with a pinhole camera, warms
 every kernel up, then times the walk's primary-ray trace (float64 and float32, rays in
-render()'s 16x16 tile order, the ray arrays permuted into that order as render() does; float64
-also with render()'s tile prefixes, their per-frame computation included in the time) and Embree's trace of the same rays in the same order, with
+render()'s 16x16 tile order, the ray arrays permuted into that order and one shared origin row,
+as render() passes them; float64 also with render()'s tile prefixes, their per-frame
+computation included in the time) and Embree's trace of the same rays in the same order, with
 1 thread and with all threads.  Reported per configuration: tets visited per ray (all rays, and
 rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from
 the fastest repeat, the figure least disturbed by other processes on a shared machine), rays
@@ -80,7 +81,7 @@ def main(argv=None):
     pts = {p: topo.points(mesh, p) for p in trace.PRECISIONS}
     start_l, _ = trace._start_tets(topo, pts["float64"], cam.eye[None, :])
     start = np.full(n, start_l[0], dtype=np.int64)
-    orig = np.ascontiguousarray(o)
+    orig = np.ascontiguousarray(cam.eye[None, :])  # one shared origin row, as render() passes
     tmax = np.full(n, np.inf)
 
     # per frame, outside the timed trace: the early-exit masks and the k-DOP of the surfaces

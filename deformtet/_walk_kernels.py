@@ -91,6 +91,52 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
+def _eye_frame(origins):
+    """True for a 1-D origins array: one origin (3,) for every ray, with the points already
+    translated to it; inside jitted code a compile-time constant (see overload), so the walk's
+    projections subtract nothing."""
+    return origins.ndim == 1
+
+
+@overload(_eye_frame)
+def _eye_frame_jit(origins):
+    rel = isinstance(origins, types.Array) and origins.ndim == 1
+    return lambda origins: rel
+
+
+def _ray_origin(origins, i):
+    """The origin of ray i in the frame of the points: (0, 0, 0) in the eye's frame (a 1-D
+    origins array), else row i of origins, or its one row when shared."""
+    if origins.ndim == 1:
+        return 0.0, 0.0, 0.0
+    o = origins[0 if origins.shape[0] == 1 else i]
+    return float(o[0]), float(o[1]), float(o[2])
+
+
+@overload(_ray_origin)
+def _ray_origin_jit(origins, i):
+    if isinstance(origins, types.Array) and origins.ndim == 1:
+        return lambda origins, i: (0.0, 0.0, 0.0)
+
+    def impl(origins, i):
+        io = 0 if origins.shape[0] == 1 else i
+        return origins[io, 0], origins[io, 1], origins[io, 2]
+    return impl
+
+
+def _world_eye(origins):
+    """The shared origin in world coordinates (for the k-DOP, which is not translated)."""
+    o = origins if origins.ndim == 1 else origins[0]
+    return float(o[0]), float(o[1]), float(o[2])
+
+
+@overload(_world_eye)
+def _world_eye_jit(origins):
+    if isinstance(origins, types.Array) and origins.ndim == 1:
+        return lambda origins: (origins[0], origins[1], origins[2])
+    return lambda origins: (origins[0, 0], origins[0, 1], origins[0, 2])
+
+
 # ----------------------------------------------------------------------------- exact 2D sign
 @nb.njit(**_JIT)
 def _two_prod(a, b):
@@ -588,7 +634,7 @@ _UFV1 = np.uint64(_FV1)
 _UFV2 = np.uint64(_FV2)
 
 
-@nb.njit(**_JIT)
+@nb.njit(inline="always", **_JIT)
 def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ek, ign, step_cap,
           TM, rmask):
     """Walk from tet ut, leaving it through its local face uf (known to be pierced, exit sign).
@@ -599,7 +645,8 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ek, i
     ``TM & rmask`` is beyond a plane of the constrained faces' box that it moves away from, so
     nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0,
     i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the outward order of
-    ``tet`` with its projected coordinates.
+    ``tet`` with its projected coordinates.  Inlined at numba's level into the ray loop, so that
+    the ray's origin, a constant 0 in the eye's frame (``_eye_frame``), folds away.
     """
     exact32 = _is_f32(P)  # compile-time constant
     # carried face (i0, i1, i2): the exit face of tet ut in its outward order
@@ -732,16 +779,16 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     ptile = PG[1]
     pnt = PG[2]
     use_px = PX.shape[0] > 0
-    shared = origins.shape[0] == 1  # one origin for every ray (a pinhole camera)
+    # one origin for every ray (a pinhole camera); in the eye's frame (compile-time) the points
+    # are already translated to it
+    shared = _eye_frame(origins) or origins.shape[0] == 1
     AB = np.empty(2 * N_KDOP)
     if use_kd and shared:
-        _kdop_offsets(origins[0, 0], origins[0, 1], origins[0, 2], KD, AB)
+        ex, ey, ez = _world_eye(origins)
+        _kdop_offsets(ex, ey, ez, KD, AB)
     for ii in range(lo, hi):
         i = seq[ii]
-        io = 0 if shared else i
-        ox = origins[io, 0]
-        oy = origins[io, 1]
-        oz = origins[io, 2]
+        ox, oy, oz = _ray_origin(origins, i)
         kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
         okx = _pick(kx, ox, oy, oz)
         oky = _pick(ky, ox, oy, oz)
@@ -850,8 +897,10 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
                 out_tet, out_lface, out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
-    origins (n, 3), or (1, 3): one origin shared by all rays.  seq (n,): the order in which the
-    rays are traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
+    origins (n, 3); (1, 3): one origin shared by all rays; or (3,): one shared origin, with
+    float64 pts already translated to it (``pts - origin``: the walk's numbers are then the
+    same and its projections subtract nothing).  seq (n,): the order in which the rays are
+    traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
     TM (4 m,) uint32: early-exit masks per tet and local face (``_cull_masks``; all zero walks
     every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces

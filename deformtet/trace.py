@@ -44,6 +44,12 @@ KDOP_MARGIN = {"float64": 2.0**-30, "float32": 2.0**-16}
 #: Longest tile prefix (tets shared by a tile's rays from the eye; see ``tile_prefixes``).
 TILE_PREFIX_MAX = 4096
 
+#: float64 rays sharing one origin are traced with the points translated to it (one subtraction
+#: less per projected vertex, the same numbers) when there are at least 1/8 as many rays as
+#: points: below that the translation costs more than it saves.  Not in float32, whose hit
+#: distances subtract the float64 origin from the float32 vertex.
+EYE_FRAME_RAYS_PER_POINT = 8
+
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
 # the tets array, so they share the layout
 _TOPOLOGY_CACHE: dict = {}
@@ -418,6 +424,11 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     out_vid = np.empty((n, 3), np.int64)
     t0 = time.perf_counter()
     pt, pg, px = _NO_PREFIX if prefix is None else prefix
+    if (precision == "float64" and origins.shape[0] == 1
+            and n * EYE_FRAME_RAYS_PER_POINT >= len(pts)):
+        # one origin: trace in its frame (the same numbers, one subtraction less per vertex)
+        origins = np.ascontiguousarray(origins[0], dtype=np.float64)
+        pts = pts - origins
     searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
                                       dirs, start, start_face, ignore_tri, t_max, int(step_cap),
                                       seq, cull, hull, pt, pg, px, out_t, out_face, out_steps,

@@ -319,10 +319,12 @@ def test_deformed_frame_and_t_max(sphere_scene):
     assert (face2 == -1).all() and np.isinf(t2).all()
 
 
-def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene):
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, precision,
+                                                             monkeypatch):
     """The kernel's tracing order (render() traces camera rays tile by tile) and a single shared
-    origin row must give, ray by ray, exactly what tracing in input order with one origin per
-    ray gives."""
+    origin, given as one row or as the eye's frame (the points translated to it), must give, ray
+    by ray, exactly what tracing in input order with one origin per ray gives."""
     from deformtet import trace as tr
 
     rng = np.random.default_rng(21)
@@ -330,18 +332,23 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene):
     eye = np.array([0.3, -0.2, 1.6])
     d = unit(-eye + rng.normal(scale=0.6, size=(n, 3)))  # about the sphere, some past it
     topo = tr._topology(sphere_scene)
-    pts = topo.points(sphere_scene, "float64")
-    start, _ = tr._start_tets(topo, pts, eye[None, :])
+    pts = topo.points(sphere_scene, precision)
+    start, _ = tr._start_tets(topo, topo.points(sphere_scene, "float64"), eye[None, :])
     start = np.full(n, start[0], np.int64)
     tmax = np.full(n, np.inf)
-    ref = tr._trace_prepared(topo, pts, "float64", np.repeat(eye[None, :], n, axis=0), d, start,
+    ref = tr._trace_prepared(topo, pts, precision, np.repeat(eye[None, :], n, axis=0), d, start,
                              tmax, tr.DEFAULT_STEP_CAP)
     perm = rng.permutation(n)
-    got = tr._trace_prepared(topo, pts, "float64", eye[None, :].copy(), d, start, tmax,
+    assert n * tr.EYE_FRAME_RAYS_PER_POINT >= len(pts)  # so float64 uses the eye's frame here
+    got = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
+                             tr.DEFAULT_STEP_CAP, seq=perm)
+    monkeypatch.setattr(tr, "EYE_FRAME_RAYS_PER_POINT", 0)  # one origin row, not translated
+    row = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
                              tr.DEFAULT_STEP_CAP, seq=perm)
     assert (ref["face"] >= 0).mean() > 0.3 and (ref["face"] < 0).mean() > 0.05
     for key in tr._RAY_KEYS:
         np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
+        np.testing.assert_array_equal(row[key], ref[key], err_msg=key)
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
