@@ -102,16 +102,16 @@ def main(argv=None):
 
     # render()'s tile prefixes (float64), computed per frame (their time is added to the
     # trace's); the rays in tile order as above, mapped to their pixels for the prefix tiles
-    from deformtet.render import PREFIX_TILE, _tile_corners
+    from deformtet.render import PREFIX_TILE, _prefix_tile_of_ray, _tile_corners
 
     _, d_px = cam.rays()
-    order_w = np.array(order, dtype=np.int64)
+    tiles = _prefix_tile_of_ray(args.size, args.size)  # the prefix tile of each ray, cached
     corners = _tile_corners(args.size, args.size, PREFIX_TILE)
 
     def walk_prefix():
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
-                                 args.size, PREFIX_TILE, culls["float64"], pixels=order_w)
+                                 args.size, PREFIX_TILE, culls["float64"], tiles=tiles)
         t_p = time.perf_counter() - t_p
         r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
                                   trace.DEFAULT_STEP_CAP, cull=culls["float64"],

@@ -230,7 +230,10 @@ def _side(ia, ax, ay, ib, bx, by, exact32):
     branch on it (the walk's unpredictable one) then waits for the two products only, while the
     filter's own branch, almost always taken, waits for the bound.  Inlined at numba's level
     (``inline="always"``): LLVM does not inline it into the walk's loop by itself, as it has many
-    callers, and a call there costs about a quarter of the trace time.
+    callers, and a call there costs about a quarter of the trace time.  (The exact stage stays
+    a call.  LLVM then saves eight registers to the stack on every step, before the filter's
+    branch; inlining that stage too saved 3 % of the trace time but doubled the kernels'
+    compile time.)
     """
     p1 = ax * by
     p2 = ay * bx
@@ -799,9 +802,11 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         t0 = np.int64(start[i])
         ef = np.int64(start_face[i])
         npre = 0
-        if use_pre:  # the ray's tile (from its row-major pixel) and its shared prefix
-            px = PX[i] if use_px else i
-            tl = ((px // pw) // ptile) * pnt + (px % pw) // ptile
+        if use_pre:  # the ray's tile (given, or from its row-major pixel) and its prefix
+            if use_px:
+                tl = PX[i]
+            else:
+                tl = ((i // pw) // ptile) * pnt + (i % pw) // ptile
             if PT[tl, 2] > 0:
                 t0 = PT[tl, 0]
                 ef = PT[tl, 1]
@@ -908,9 +913,9 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
     rays start their own walks in, the local face they entered it through and the tets visited
     before it (added to their steps; 0: no prefix), or an empty array for none; PG: (image width,
-    tile side, tiles per row); PX (n,): the row-major pixel of each ray, or empty when ray i is
-    pixel i.  A prefixed ray whose own signs do
-    not confirm its tile's start (not expected) starts at start[i] instead.
+    tile side, tiles per row); PX (n,): the tile of each ray, or empty when ray i is pixel i
+    (its tile is then computed from PG).  A prefixed ray whose own signs do not confirm its
+    tile's start (not expected) starts at start[i] instead.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become

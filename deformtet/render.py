@@ -394,7 +394,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             t0 = time.perf_counter()
             prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], pixel_dirs,
                                           _tile_corners(h, w, PREFIX_TILE), w, PREFIX_TILE, cull,
-                                          pixels=order)
+                                          tiles=_prefix_tile_of_ray(h, w))
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),

@@ -368,23 +368,23 @@ _NO_KDOP = np.empty(0, np.float64)
 _NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64), np.empty(0, np.int64))
 
 
-def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, pixels=None):
+def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, tiles=None):
     """The walk prefixes shared per image tile by rays from one eye (float64 walk only).
 
     dirs (n, 3): the rays' directions, row-major pixels of an image ``width`` wide; corners
     (nt, 4) int64: the ray indices of each tile's four corner rays (tiles of ``tile`` x ``tile``
     pixels, row by row).  Every ray of a tile walks, from eye_tet (layout index), the tets its
-    tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  pixels (n,)
-    int64: when the rays to trace are not in pixel order, the pixel of each (dirs stays in pixel
+    tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  tiles (n,)
+    int64: when the rays to trace are not in pixel order, the tile of each (dirs stays in pixel
     order).  Returns the ``prefix`` argument of ``_trace_prepared``: ((nt, 3) int64 (start tet,
-    entry face, tets before it) per tile, (width, tile, tiles per row), pixels or empty).
+    entry face, tets before it) per tile, (width, tile, tiles per row), tiles or empty).
     """
     out = np.empty((len(corners), 3), np.int64)
     c = np.ascontiguousarray(dirs[corners.reshape(-1)], dtype=np.float64)
     _k._tile_prefixes(topo.rec, pts, float(eye[0]), float(eye[1]), float(eye[2]),
                       int(eye_tet), c, cull, TILE_PREFIX_MAX, out)
-    px = np.empty(0, np.int64) if pixels is None else np.ascontiguousarray(pixels, np.int64)
-    return out, np.array([width, tile, -(-width // tile)], np.int64), px
+    tl = np.empty(0, np.int64) if tiles is None else np.ascontiguousarray(tiles, np.int64)
+    return out, np.array([width, tile, -(-width // tile)], np.int64), tl
 
 
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
