@@ -146,6 +146,24 @@ def test_edge_sign_is_antisymmetric_and_exact():
                 assert s_ab == (1 if exact > 0 else -1)
 
 
+def test_projection_is_fused_and_deterministic():
+    """The float64 projection X = (p_x - o_x) - s_x (p_z - o_z) rounds once after the product
+    (an FMA): it must equal the correctly rounded value of the exact expression on the rounded
+    differences, including where the unfused formula rounds differently."""
+    rng = np.random.default_rng(4)
+    differ = 0
+    for _ in range(3000):
+        px, py, pz, ox, oy, oz = rng.normal(size=6) * 10.0 ** rng.integers(-3, 4, 6)
+        sx, sy = rng.normal(size=2)
+        X, Y = K._proj(px, py, pz, ox, oy, oz, sx, sy, False)
+        az = pz - oz
+        for got, d, s in ((X, px - ox, sx), (Y, py - oy, sy)):
+            want = float(Fraction(d) - Fraction(s) * Fraction(az))
+            assert got == want
+            differ += got != d - s * az
+    assert differ > 100  # the unfused formula would fail this test
+
+
 def test_exact_sign_resolves_cancellation():
     # ax*by and ay*bx agree to the last bit in floating point but differ exactly
     a = 1.0 + 2.0**-30
