@@ -101,7 +101,7 @@ def main(argv=None):
                                      hull=hulls[prec])
 
     # render()'s tile prefixes (float64), computed per frame (their time is added to the
-    # trace's); the rays in tile order as above, mapped to their pixels for the prefix tiles
+    # trace's); the rays in tile order as above, each given its prefix tile
     from deformtet.render import PREFIX_TILE, _prefix_tile_of_ray, _tile_corners
 
     _, d_px = cam.rays()

@@ -232,8 +232,8 @@ def _side(ia, ax, ay, ib, bx, by, exact32):
     (``inline="always"``): LLVM does not inline it into the walk's loop by itself, as it has many
     callers, and a call there costs about a quarter of the trace time.  (The exact stage stays
     a call.  LLVM then saves eight registers to the stack on every step, before the filter's
-    branch; inlining that stage too saved 3 % of the trace time but doubled the kernels'
-    compile time.)
+    branch; inlining that stage too changed the trace time by 0-3 %, within the noise, and
+    doubled the kernels' compile time.)
     """
     p1 = ax * by
     p2 = ay * bx

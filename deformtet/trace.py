@@ -389,7 +389,8 @@ def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, til
 
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
                     ignore_tri=None, seq=None, cull=None, hull=None, prefix=None):
-    """Run the walk kernel.  origins (n, 3) or (1, 3) (shared); seq: tracing order or None;
+    """Run the walk kernel.  origins (n, 3) or (1, 3) (shared; float64 rays with one origin are
+    traced in its frame, ``EYE_FRAME_RAYS_PER_POINT``); seq: tracing order or None;
     cull: the tets' early-exit masks for pts (``cull_masks``), None to compute them, False to
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
