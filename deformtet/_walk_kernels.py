@@ -638,9 +638,12 @@ _UFV2 = np.uint64(_FV2)
 
 
 @nb.njit(inline="always", **_JIT)
-def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ek, ign, step_cap,
-          TM, rmask):
-    """Walk from tet ut, leaving it through its local face uf (known to be pierced, exit sign).
+def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, ut, uf, i0, X0,
+          Y0, i1, X1, Y1, i2, X2, Y2, ign, step_cap, TM, rmask):
+    """Walk on from the face code ``code`` (the tet entered and the local face it is entered
+    through, or a constrained or boundary code), having visited ``steps`` tets, the last of them
+    ut, left through its local face uf: the face (i0, i1, i2) in ut's outward order, with its
+    projected coordinates (the carried face).
 
     R and P are the flat record and point arrays.  TM (flat, per tet and local face, indexed by
     the face code ``4 * tet + face``) and rmask (the ray's) are the early-exit masks
@@ -652,30 +655,6 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, ut, uf, ek, i
     the ray's origin, a constant 0 in the eye's frame (``_eye_frame``), folds away.
     """
     exact32 = _is_f32(P)  # compile-time constant
-    # carried face (i0, i1, i2): the exit face of tet ut in its outward order
-    rb = ut * _U8
-    i0 = np.uint64(R[rb + np.uint64(_FVA[uf, 0])])
-    i1 = np.uint64(R[rb + np.uint64(_FVA[uf, 1])])
-    i2 = np.uint64(R[rb + np.uint64(_FVA[uf, 2])])
-    if ek >= 0:
-        # ut was entered through local face ek (a tile-prefix start): the rotation a step into
-        # ut would carry (below), so that the hit's arithmetic is the same as the full walk's
-        uk = np.uint64(ek)
-        x = np.uint64(R[rb + np.uint64(uk == _U0)])
-        y = np.uint64(R[rb + ((_UFV1 >> (uk + uk)) & _U3)])
-        z = np.uint64(R[rb + ((_UFV2 >> (uk + uk)) & _U3)])
-        i2 = np.uint64(R[rb + uk])
-        if uf == ((_UFV2 >> (uk + uk)) & _U3):
-            i0, i1 = y, x
-        elif uf == np.uint64(uk == _U0):
-            i0, i1 = z, y
-        else:
-            i0, i1 = x, z
-    X0, Y0 = _proj_at(P, i0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    X1, Y1 = _proj_at(P, i1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    X2, Y2 = _proj_at(P, i2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    code = np.int64(R[rb + _U4 + uf])
-    steps = 1
     status = ST_MISS
     tri = -1
     while True:
@@ -822,51 +801,96 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
                           out_lface, out_bary, out_vid)
             continue
 
-        # ---- start: the exit face of the origin's tet (or of the face the ray starts on)
+        # ---- start: the ray enters tet t0 through its face ef (a tile-prefix start, or a ray
+        # starting on a face), or starts inside t0 and leaves it through its exit face
         f = -1
         t = t0
+        entered = False
         for attempt in range(2):
             rb = np.uint64(t0) * _U8
-            j0 = np.uint64(R[rb])
-            j1 = np.uint64(R[rb + _U1])
-            j2 = np.uint64(R[rb + _U2])
-            j3 = np.uint64(R[rb + _U3])
-            X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-            X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-            X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-            X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-            ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
-            t = t0
             if ef >= 0:
-                if en == ef and ex >= 0:
+                # t0 is entered through ef when the face's three edge signs, in t0's outward
+                # order, are all -1 (``_pierced``); the walk's step into t0 then finds the exit
+                a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
+                b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
+                c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
+                Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                entered = (_side(a, Xa, Ya, b, Xb, Yb, exact32) < 0
+                           and _side(b, Xb, Yb, c, Xc, Yc, exact32) < 0
+                           and _side(c, Xc, Yc, a, Xa, Ya, exact32) < 0)
+            else:
+                j0 = np.uint64(R[rb])
+                j1 = np.uint64(R[rb + _U1])
+                j2 = np.uint64(R[rb + _U2])
+                j3 = np.uint64(R[rb + _U3])
+                X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
+                if ex >= 0 and en >= 0:
                     f = ex
-            elif ex >= 0 and en >= 0:
-                f = ex
-            if f >= 0 or npre == 0:
+            t = t0
+            if entered or f >= 0 or npre == 0:
                 break
             # a tile-prefix start its own signs do not confirm (not expected: the prefix is
             # certified): walk from the origin's tet instead
             t0 = np.int64(start[i])
             ef = np.int64(start_face[i])
             npre = 0
-        if f < 0:
+        found = entered or f >= 0
+        if not found:
             searched += 1
             t, f = _start_search(R2, NB, pts2, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz,
                                  exact32)
         rmask = _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2])
-        done = -1  # a ray that ends before walking: lost, or a start tet wholly beyond the box
-        if t < 0:
-            done = ST_LOST
-            t = t0
-        elif TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
-            done = ST_MISS
-        if done >= 0:
-            _end_unwalked(i, done, 1, t, out_t, out_face, out_steps, out_status, out_tet,
-                          out_lface, out_bary, out_vid)
-            continue
+        if entered:
+            # the carried face: ef as the face the tet across it leaves through, (a, c, b)
+            ut = np.uint64(t0)
+            uf = np.uint64(ef)
+            code = 4 * t0 + ef
+            steps = 0
+            i0, X0, Y0, i1, X1, Y1, i2, X2, Y2 = a, Xa, Ya, c, Xc, Yc, b, Xb, Yb
+        else:
+            done = -1  # a ray that ends before walking: lost, or a start tet wholly beyond the box
+            if t < 0:
+                done = ST_LOST
+                t = t0
+            elif TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
+                done = ST_MISS
+            if done >= 0:
+                _end_unwalked(i, done, 1, t, out_t, out_face, out_steps, out_status, out_tet,
+                              out_lface, out_bary, out_vid)
+                continue
+            # the carried face: the exit face of t in its outward order
+            ut = np.uint64(t)
+            uf = np.uint64(f)
+            rb = ut * _U8
+            q0 = _FVA[f, 0]
+            q1 = _FVA[f, 1]
+            q2 = _FVA[f, 2]
+            i0 = np.uint64(R[rb + np.uint64(q0)])
+            i1 = np.uint64(R[rb + np.uint64(q1)])
+            i2 = np.uint64(R[rb + np.uint64(q2)])
+            if found:  # t is t0, whose four vertices are projected: no projection again
+                X0, Y0, X1, Y1, X2, Y2 = (
+                    _pick(q0, X0, X1, _pick(q0 - 2, X2, X3, X3)),
+                    _pick(q0, Y0, Y1, _pick(q0 - 2, Y2, Y3, Y3)),
+                    _pick(q1, X0, X1, _pick(q1 - 2, X2, X3, X3)),
+                    _pick(q1, Y0, Y1, _pick(q1 - 2, Y2, Y3, Y3)),
+                    _pick(q2, X0, X1, _pick(q2 - 2, X2, X3, X3)),
+                    _pick(q2, Y0, Y1, _pick(q2 - 2, Y2, Y3, Y3)))
+            else:
+                X0, Y0 = _proj_at(P, i0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X1, Y1 = _proj_at(P, i1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X2, Y2 = _proj_at(P, i2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+            code = np.int64(R[rb + _U4 + uf])
+            steps = 1
         (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-         Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, np.uint64(t),
-                     np.uint64(f), ef if npre > 0 else -1, np.int64(ignore_tri[i]),
+         Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, ut,
+                     uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
                      max(1, step_cap - npre), TM, rmask)
         steps += npre
         th = np.inf
