@@ -5,16 +5,22 @@
 
 For every ``box_cell`` (how finely the domain box faces are pre-divided on TetGen's path,
 ``deformtet.build``) the scene's mesh is built (cached) at its rest pose, then frame 0 is
-rendered with shadows under four walk variants: everything on (the default: both culls and
-render's tile prefixes), without the tile prefixes (``render(tile_prefix=False)``), also
-without the k-DOP ray cull (``trace.kdop_bounds``: rays missing the constrained faces' 26-plane
-bound are misses before any walk), and without any cull (also no early exit beyond the
-constrained faces' box, ``trace.cull_masks``: every miss walked to the domain boundary). All
-the variants are rendered in turn inside each repeat, so they share the machine's conditions.
-The table shows medians of the render, primary-trace (with the tile prefixes' computation) and
-shadow-trace times, tets per primary ray and shadow ray, the fraction of primary rays the k-DOP
-culls, and each row's render time relative to the first row. It also checks that every variant
-gives the same image as the first one of its mesh.
+rendered with shadows under five walk variants, each removing one more thing:
+- "all": the default (the camera coverage cull, the k-DOP ray cull, the early exit and
+  render's tile prefixes);
+- "no coverage": camera rays whose pixel no constrained triangle's projection covers are
+  walked too (``render(coverage=False)``);
+- "no prefix": also without the tile prefixes (``render(tile_prefix=False)``);
+- "no k-DOP": also without the k-DOP ray cull (``trace.kdop_bounds``: rays missing the
+  constrained faces' 26-plane bound are misses before any walk);
+- "none": also without the early exit beyond the constrained faces' box
+  (``trace.cull_masks``): every miss walked to the domain boundary.
+All the variants are rendered in turn inside each repeat, so they share the machine's
+conditions. The table shows medians of the render, primary-trace (with the coverage cull's and
+the tile prefixes' computation) and shadow-trace times, tets per primary ray and shadow ray, the
+fraction of primary rays culled (by the coverage, then the k-DOP), and each row's render time
+relative to the first row. It also checks that every variant gives the same image as the first
+one of its mesh.
 """
 from __future__ import annotations
 
@@ -64,14 +70,15 @@ def main(argv=None):
     def no_kdop(topo, pts, precision, origins):
         return np.empty(0, np.float64)
 
-    modes = ("all", "no prefix", "no k-DOP", "none")
+    modes = ("all", "no coverage", "no prefix", "no k-DOP", "none")
     variants = [(cell, mode) for cell in args.box_cells for mode in modes]
 
     def run(cell, mode):
-        trace.kdop_bounds = real_kdop if mode in ("all", "no prefix") else no_kdop
+        trace.kdop_bounds = real_kdop if mode in ("all", "no coverage", "no prefix") else no_kdop
         trace.cull_masks = no_masks if mode == "none" else real_masks
         try:
-            return render(meshes[cell], cam, light=light, tile_prefix=mode == "all")
+            return render(meshes[cell], cam, light=light,
+                          tile_prefix=mode in ("all", "no coverage"), coverage=mode == "all")
         finally:
             trace.cull_masks, trace.kdop_bounds = real_masks, real_kdop
 
@@ -82,18 +89,20 @@ def main(argv=None):
     for _ in range(args.repeats):
         for v in variants:
             r = run(*v)
-            rows[v].append((r.seconds, r.timings["primary"] + r.timings["tile_prefix"],
+            rows[v].append((r.seconds, r.timings["primary"] + r.timings["tile_prefix"]
+                            + r.timings["coverage"],
                             r.timings["shadow"],
                             float(r.steps.mean()),
                             r.counters["shadow_steps"] / max(1, r.counters["shadow_rays"]),
-                            r.counters["kdop_culled"] / r.steps.size))
+                            (r.counters["kdop_culled"] + r.counters["coverage_culled"])
+                            / r.steps.size))
             images.setdefault(v, r.image)
             if r.lost or r.step_cap_hits:
                 raise SystemExit(f"{v}: {r.lost} lost rays, {r.step_cap_hits} step-cap hits")
 
     print(f"\n{Path(args.scene).name}, {args.size}x{args.size}, shadows, medians of "
           f"{args.repeats} (variants alternated); load average {os.getloadavg()[0]:.2f}")
-    hdr = (f"{'box_cell':>8} {'variant':>9} {'render ms':>10} {'primary ms':>11} "
+    hdr = (f"{'box_cell':>8} {'variant':>11} {'render ms':>10} {'primary ms':>11} "
            f"{'shadow ms':>10} {'tets/ray':>9} {'tets/shadow':>12} {'culled':>7} "
            f"{'vs first':>9} {'same image':>11}")
     print(hdr)
@@ -103,7 +112,7 @@ def main(argv=None):
         med = np.median(np.array(rows[v]), axis=0)
         first = med[0] if first is None else first
         same = np.array_equal(images[v], images[(v[0], modes[0])])
-        print(f"{v[0]:>8g} {v[1]:>9} {med[0] * 1e3:>10.1f} "
+        print(f"{v[0]:>8g} {v[1]:>11} {med[0] * 1e3:>10.1f} "
               f"{med[1] * 1e3:>11.1f} {med[2] * 1e3:>10.1f} {med[3]:>9.1f} {med[4]:>12.1f} "
               f"{med[5] * 100:>6.1f}% {med[0] / first:>9.2f} {str(same):>11}")
 

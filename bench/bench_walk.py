@@ -7,8 +7,10 @@ armadillo.off whose domain also contains the eye, frames the model with a pinhol
 every kernel up, then times the walk's primary-ray trace (float64 and float32, rays in
 render()'s 16x16 tile order, the ray arrays permuted into that order and one shared origin row,
 as render() passes them; float64 also with render()'s tile prefixes, their per-frame
-computation included in the time) and Embree's trace of the same rays in the same order, with
-1 thread and with all threads.  Reported per configuration: tets visited per ray (all rays, and
+computation included in the time), render()'s whole primary-ray path ("render() f64": the
+camera coverage cull and the tile prefixes; "render() f32": the coverage cull; their per-frame
+computation included) and Embree's trace of the same rays in the same order, with 1 thread and
+with all threads.  Reported per configuration: tets visited per ray (all rays, and
 rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from
 the fastest repeat, the figure least disturbed by other processes on a shared machine), rays
 per second and the walk / Embree trace-time ratio (medians).  Tets per ray are also reported
@@ -16,8 +18,8 @@ without the k-DOP ray cull and the early exit beyond the constrained faces' box 
 walked to the domain boundary, as in the seed paper), and how many rays the k-DOP cull decides
 without a walk.  The load average is printed before and after: on a loaded machine every
 figure is pessimistic.  Also checks the full image against Embree (hit/miss agreement, float64
-depth on the faces both report), that the tile prefixes change no result, and reports what
-float32 costs in depth.
+depth on the faces both report), that the tile prefixes and the coverage cull change no
+result, and reports what float32 costs in depth.
 """
 from __future__ import annotations
 
@@ -94,11 +96,22 @@ def main(argv=None):
                  for p in trace.PRECISIONS}
         t_hull = (time.perf_counter() - t_prep) / 2
 
-    def walk(prec, cull=None):
-        return trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
-                                     trace.DEFAULT_STEP_CAP,
-                                     cull=culls[prec] if cull is None else cull,
-                                     hull=hulls[prec])
+    # render()'s camera coverage cull, computed per frame (its time is added to the trace's):
+    # the rays whose pixel no constrained triangle's projection covers are not walked
+    def coverage(prec):
+        t_c = time.perf_counter()
+        m = trace.camera_coverage(mesh.points, mesh.surface_faces, cam, prec)
+        m = None if m is None else m[order]
+        return m, time.perf_counter() - t_c
+
+    def walk(prec, cull=None, cover=False):
+        cv, t_c = coverage(prec) if cover else (None, 0.0)
+        r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
+                                  trace.DEFAULT_STEP_CAP,
+                                  cull=culls[prec] if cull is None else cull,
+                                  hull=hulls[prec], coverage=cv)
+        r["seconds"] += t_c
+        return r
 
     # render()'s tile prefixes (float64), computed per frame (their time is added to the
     # trace's); the rays in tile order as above, each given its prefix tile
@@ -108,15 +121,16 @@ def main(argv=None):
     tiles = _prefix_tile_of_ray(args.size, args.size)  # the prefix tile of each ray, cached
     corners = _tile_corners(args.size, args.size, PREFIX_TILE)
 
-    def walk_prefix():
+    def walk_prefix(cover=False):
+        cv, t_c = coverage("float64") if cover else (None, 0.0)
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
                                  args.size, PREFIX_TILE, culls["float64"], tiles=tiles)
         t_p = time.perf_counter() - t_p
         r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
                                   trace.DEFAULT_STEP_CAP, cull=culls["float64"],
-                                  hull=hulls["float64"], prefix=pf)
-        r["seconds"] += t_p
+                                  hull=hulls["float64"], prefix=pf, coverage=cv)
+        r["seconds"] += t_p + t_c
         return r
 
     es = EmbreeScene(mesh.points, mesh.surface_faces) if embree_ok else None
@@ -124,7 +138,9 @@ def main(argv=None):
     # warm up every kernel (compilation is not timed)
     for p in trace.PRECISIONS:
         walk(p)
+        walk(p, cover=True)
     walk_prefix()
+    walk_prefix(cover=True)
     if es is not None:
         es.intersect(o[:4096], d[:4096])
         es_fast.intersect(o[:4096], d[:4096])
@@ -135,7 +151,7 @@ def main(argv=None):
     print(f"\n{args.size}x{args.size} primary rays, eye {np.round(cam.eye, 3).tolist()}, "
           f"{args.repeats} repeats (medians); machine: {all_threads} threads, load average "
           f"{os.getloadavg()[0]:.2f}")
-    hdr = (f"{'threads':>7} {'backend':<18} {'trace s':>8} {'Mrays/s':>8} {'tets/ray':>9} "
+    hdr = (f"{'threads':>7} {'backend':<20} {'trace s':>8} {'Mrays/s':>8} {'tets/ray':>9} "
            f"{'tets/hit':>9} {'ns/step/core':>13} {'(fastest)':>10} {'vs Embree':>10}")
     print(hdr)
     print("-" * len(hdr))
@@ -150,21 +166,24 @@ def main(argv=None):
                     return scene.timings["trace"]
                 vals = [run_e() for _ in range(args.repeats)]
                 emb[name] = float(np.median(vals))
-        for prec in trace.PRECISIONS + ("prefix",):
-            fn = walk_prefix if prec == "prefix" else (lambda: walk(prec))
+        configs = (("float64", "walk f64", lambda: walk("float64")),
+                   ("float32", "walk f32", lambda: walk("float32")),
+                   ("prefix", "walk f64 + prefixes", walk_prefix),
+                   ("render64", "render() f64", lambda: walk_prefix(cover=True)),
+                   ("render32", "render() f32", lambda: walk("float32", cover=True)))
+        for key, name, fn in configs:
             sec, fastest, r = _runs(fn, args.repeats)
             steps = r["steps"].astype(np.int64)
             hit = r["face"] >= 0
             ratio = sec / emb["embree robust"] if emb else float("nan")
-            results[(threads, prec)] = (sec, r)
-            name = "walk f64 + prefixes" if prec == "prefix" else "walk " + prec
-            print(f"{threads:>7} {name:<18} {sec:>8.4f} {n / sec / 1e6:>8.2f} "
+            results[(threads, key)] = (sec, r)
+            print(f"{threads:>7} {name:<20} {sec:>8.4f} {n / sec / 1e6:>8.2f} "
                   f"{steps.mean():>9.1f} {steps[hit].mean():>9.1f} "
                   f"{sec * threads / steps.sum() * 1e9:>13.2f} "
                   f"{fastest * threads / steps.sum() * 1e9:>10.2f} "
                   f"{ratio:>10.2f}")
         for name, sec in emb.items():
-            print(f"{threads:>7} {name:<18} {sec:>8.4f} {n / sec / 1e6:>8.2f} {'':>9} {'':>9} "
+            print(f"{threads:>7} {name:<20} {sec:>8.4f} {n / sec / 1e6:>8.2f} {'':>9} {'':>9} "
                   f"{'':>13} {'':>10} {sec / emb['embree robust']:>10.2f}")
     numba.set_num_threads(all_threads)
 
@@ -176,6 +195,16 @@ def main(argv=None):
     same_pf = (np.array_equal(rpf["face"], r64["face"]) and np.array_equal(rpf["t"], r64["t"])
                and np.array_equal(rpf["steps"], r64["steps"]))
     print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
+    for key, prec in (("render64", "float64"), ("render32", "float32")):
+        rc = results[(last, key)][1]
+        rw = results[(last, prec)][1]
+        walked = rc["steps"] > 0
+        same_c = (np.array_equal(rc["face"], rw["face"]) and np.array_equal(rc["t"], rw["t"])
+                  and np.array_equal(rc["steps"][walked], rw["steps"][walked]))
+        print(f"render() {prec} (coverage cull{' + prefixes' if key == 'render64' else ''}): "
+              f"same faces, depths and tets per walked ray as the plain walk: {same_c}; "
+              f"{int((~walked).sum())} rays not walked, {int((rw['steps'][~walked]).sum())} "
+              f"steps saved ({rw['steps'][~walked].sum() / rw['steps'].sum() * 100:.1f}%)")
     st = r64["status"]
     full = walk("float64", cull=False)  # every miss walked to the domain boundary
     same = np.array_equal(full["face"], r64["face"]) and np.array_equal(full["t"], r64["t"])

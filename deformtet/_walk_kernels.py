@@ -742,7 +742,7 @@ def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status,
 
 @nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                 step_cap, seq, TM, KD, PT, PG, PX, lo, hi, out_t, out_face, out_steps,
+                 step_cap, seq, TM, KD, PT, PG, PX, CV, lo, hi, out_t, out_face, out_steps,
                  out_status, out_tet, out_lface, out_bary, out_vid):
     """Rays seq[lo:hi], one after another (see ``_trace_rays``).  Returns (start searches,
     rays culled by the k-DOP).
@@ -761,6 +761,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     ptile = PG[1]
     pnt = PG[2]
     use_px = PX.shape[0] > 0
+    use_cv = CV.shape[0] > 0
     # one origin for every ray (a pinhole camera); in the eye's frame (compile-time) the points
     # are already translated to it
     shared = _eye_frame(origins) or origins.shape[0] == 1
@@ -770,6 +771,10 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         _kdop_offsets(ex, ey, ez, KD, AB)
     for ii in range(lo, hi):
         i = seq[ii]
+        if use_cv and CV[i] == 0:  # no constrained triangle covers the ray's pixel: a miss
+            _end_unwalked(i, ST_MISS, 0, np.int64(start[i]), out_t, out_face, out_steps,
+                          out_status, out_tet, out_lface, out_bary, out_vid)
+            continue
         ox, oy, oz = _ray_origin(origins, i)
         kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
         okx = _pick(kx, ox, oy, oz)
@@ -922,7 +927,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, seq, TM, KD, PT, PG, PX, out_t, out_face, out_steps, out_status,
+                step_cap, seq, TM, KD, PT, PG, PX, CV, out_t, out_face, out_steps, out_status,
                 out_tet, out_lface, out_bary, out_vid):
     """Trace every ray (prange over chunks of rays writing disjoint outputs).
 
@@ -939,7 +944,9 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     before it (added to their steps; 0: no prefix), or an empty array for none; PG: (image width,
     tile side, tiles per row); PX (n,): the tile of each ray, or empty when ray i is pixel i
     (its tile is then computed from PG).  A prefixed ray whose own signs do not confirm its
-    tile's start (not expected) starts at start[i] instead.
+    tile's start (not expected) starts at start[i] instead.  CV (n,) uint8: 0 for a ray that no
+    constrained triangle can be hit by (the camera coverage cull, ``trace.camera_coverage``): it
+    ends as a miss after 0 steps; or an empty array for no such cull.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
@@ -956,7 +963,7 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
         hi = min(n, lo + _CHUNK)
         searched[c], culled[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start,
                                               start_face, ignore_tri, t_max, step_cap, seq, TM,
-                                              KD, PT, PG, PX, lo, hi, out_t, out_face,
+                                              KD, PT, PG, PX, CV, lo, hi, out_t, out_face,
                                               out_steps, out_status, out_tet, out_lface,
                                               out_bary, out_vid)
     return searched.sum(), culled.sum()

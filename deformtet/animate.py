@@ -29,7 +29,7 @@ REPORT_FRAME_KEYS = ("frame", "t", "deform_s", "deform_steps", "validate_s", "te
                      "agreement", "agreement_embree", "n_inverted", "n_degenerate",
                      "min_volume_ratio", "min_scaled_jacobian", "lost_rays", "step_cap_hits",
                      "tets_per_ray", "kd_nodes_per_ray", "rebuilds", "tet_primary_s",
-                     "tet_shadow_s", "kdop_culled")
+                     "tet_shadow_s", "kdop_culled", "coverage_culled")
 _STATE = "state.npz"
 
 
@@ -236,7 +236,9 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         res = render(cur, cam, light=light, precision=precision, cost_image=cost_images)
         rec.update(tet_render_s=res.seconds, tet_primary_s=res.timings["primary"],
                    tet_shadow_s=res.timings["shadow"],
-                   kdop_culled=int(res.counters.get("kdop_culled", 0)), lost_rays=int(res.lost),
+                   kdop_culled=int(res.counters.get("kdop_culled", 0)),
+                   coverage_culled=int(res.counters.get("coverage_culled", 0)),
+                   lost_rays=int(res.lost),
                    step_cap_hits=int(res.step_cap_hits),
                    tets_per_ray=float(res.steps.mean()))
         _write_png(frames_dir / f"tet_{i:04d}.png", res.image)

@@ -181,7 +181,8 @@ class RenderResult:
         The hit point faces the light but a shadow ray found an occluder (None without
         shadows).
     timings : dict
-        Seconds of ``locate``, ``tile_prefix`` (the tiles' shared walk prefixes), ``primary``,
+        Seconds of ``locate``, ``coverage`` (the camera coverage cull's projection of the
+        constrained triangles), ``tile_prefix`` (the tiles' shared walk prefixes), ``primary``,
         ``shadow``, ``shade`` and ``float32_check`` (with float32: the per-frame check,
         including copying the points in walk order).
     counters : dict
@@ -194,8 +195,10 @@ class RenderResult:
         ``precision_reason`` (why, or ''), ``origin_on_surface`` (primary rays continued past
         a surface triangle through the eye), ``kdop_culled`` (primary rays missing the k-DOP
         bound of the surfaces: misses with 0 tets visited, see
-        :func:`deformtet.trace.kdop_bounds`), ``tile_prefix_steps`` (primary-ray steps walked
-        once per tile instead of once per ray, see ``tile_prefix``).
+        :func:`deformtet.trace.kdop_bounds`), ``coverage_culled`` (primary rays whose pixel no
+        constrained triangle's projection covers: misses with 0 tets visited, see
+        ``coverage``; counted before the k-DOP), ``tile_prefix_steps`` (primary-ray steps
+        walked once per tile instead of once per ray, see ``tile_prefix``).
     eye_tet : int or None
         Mesh tet containing the eye (walk only): pass it as ``start_tet`` next frame.
     """
@@ -303,7 +306,8 @@ def _call_accelerator(acc, origins, directions, t_max=None, stats=False):
 
 def render(mesh, camera, *, light=None, shadows=True, precision="float64", accelerator=None,
            cost_image=False, start_tet=None, step_cap=None,
-           cost_vmax=DEFAULT_COST_VMAX, fallback=True, tile_prefix=True) -> RenderResult:
+           cost_vmax=DEFAULT_COST_VMAX, fallback=True, tile_prefix=True,
+           coverage=True) -> RenderResult:
     """Render one frame of ``mesh`` seen by ``camera``.
 
     Parameters
@@ -340,6 +344,13 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         per tile; the rays start their own walks where the tile's rays part
         (``counters["tile_prefix_steps"]``, included in ``steps``).  The results are the same;
         False walks every ray from the eye (for measurements and tests).
+    coverage : bool, default True
+        Walk only the camera rays whose pixel centre lies within a margin of the projection of
+        a constrained triangle (:func:`deformtet.trace.camera_coverage`, once per frame); the
+        others cannot hit anything and are misses with 0 tets visited
+        (``counters["coverage_culled"]``).  The margin exceeds every rounding of the walk, so
+        the results are the same; False walks every ray (for measurements and tests).  No ray
+        is culled when a triangle reaches the eye's plane.
 
     Returns
     -------
@@ -357,14 +368,14 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     h, w = camera.shape
     origins, dirs = camera.rays()
     n = len(dirs)
-    timings = {"locate": 0.0, "tile_prefix": 0.0, "primary": 0.0, "shadow": 0.0, "shade": 0.0,
-               "float32_check": 0.0}
+    timings = {"locate": 0.0, "coverage": 0.0, "tile_prefix": 0.0, "primary": 0.0,
+               "shadow": 0.0, "shade": 0.0, "float32_check": 0.0}
     counters = {"primary_lost": 0, "primary_step_cap_hits": 0, "shadow_lost": 0,
                 "shadow_step_cap_hits": 0, "start_searches": 0, "shadow_rays": 0,
                 "shadow_steps": 0, "float32_retried": 0,
                 "precision_used": precision if accelerator is None else "accelerator",
                 "precision_reason": "", "origin_on_surface": 0, "kdop_culled": 0,
-                "tile_prefix_steps": 0}
+                "coverage_culled": 0, "tile_prefix_steps": 0}
     eye_tet = None
     cap = _trace.DEFAULT_STEP_CAP if step_cap is None else int(step_cap)
 
@@ -388,6 +399,14 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         pixel_dirs, dirs = dirs, np.empty_like(dirs)
         _sk.gather_rows(order, pixel_dirs, dirs)
         start = np.full(n, eye_l[0], dtype=np.int64)
+        cov = None
+        if coverage:  # the rays no constrained triangle can be hit by are not walked
+            t0 = time.perf_counter()
+            cmask = _trace.camera_coverage(mesh.points, mesh.surface_faces, camera, used)
+            if cmask is not None:
+                cov = cmask[order]  # in the rays' (tile) order
+                counters["coverage_culled"] = int(n - np.count_nonzero(cov))
+            timings["coverage"] = time.perf_counter() - t0
         prefix = None
         if used == "float64" and tile_prefix:
             # the tets every ray of a tile walks in common, certified once per tile
@@ -398,7 +417,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, cull=cull, prefix=prefix)
+            dirs, start, np.full(n, np.inf), cap, cull=cull, prefix=prefix, coverage=cov)
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]

@@ -19,6 +19,7 @@ import time
 import weakref
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import _walk_kernels as _k
@@ -387,15 +388,70 @@ def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, til
     return out, np.array([width, tile, -(-width // tile)], np.int64), tl
 
 
+#: The camera coverage cull's slack (``camera_coverage``): this many times the walk's unit
+#: roundoff (2^-53 or 2^-24) times the scene's largest coordinate, a 3D distance above every
+#: rounding of the walk's vertices, origin and projections.
+COVERAGE_SLACK = 128.0
+_UNIT_ROUNDOFF = {"float64": 2.0**-53, "float32": 2.0**-24}
+_NO_COVERAGE = np.empty(0, np.uint8)
+
+
+def camera_coverage(points, faces, camera, precision="float64"):
+    """The pixels whose camera rays may hit one of the triangles: the camera coverage cull.
+
+    Every triangle in front of the eye is projected into the image and the pixel centres within
+    a margin of its projection are marked.  The margin exceeds every rounding between this test
+    and the walk's decisions in ``precision`` (``_coverage_kernels._coverage``), so a ray whose
+    pixel is not marked is a miss for the walk too: ``render`` does not walk it.
+
+    Parameters
+    ----------
+    points : (m, 3) float64
+    faces : (k, 3) int64
+        The constrained triangles (``mesh.surface_faces``).
+    camera : deformtet.camera.Camera
+    precision : {"float64", "float32"}
+        The walk's precision (float32 needs a wider margin).
+
+    Returns
+    -------
+    (height * width,) uint8 or None
+        1 for the pixels (row-major) whose rays may hit a triangle; None when a triangle reaches
+        the eye's plane (its projection is unbounded), so that every ray must be walked.
+    """
+    from . import _coverage_kernels as _ck
+
+    precision = _check_precision(precision)
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    F = np.asarray(faces)
+    if F.dtype not in (np.int32, np.int64):
+        F = F.astype(np.int64)
+    F = np.ascontiguousarray(F)
+    h, w = camera.shape
+    out = np.zeros(h * w, np.uint8)
+    if len(F) == 0:
+        return out
+    eye = np.ascontiguousarray(camera.eye, dtype=np.float64)
+    tan_y = float(np.tan(np.radians(camera.fov_deg) / 2.0))
+    tan_x = tan_y * w / h
+    basis = np.ascontiguousarray(np.stack(camera.basis))
+    if _ck._coverage(P, F, eye, basis, tan_x, tan_y, w, h,
+                     COVERAGE_SLACK * _UNIT_ROUNDOFF[precision], numba.get_num_threads(), out):
+        return None
+    return out
+
+
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
-                    ignore_tri=None, seq=None, cull=None, hull=None, prefix=None):
+                    ignore_tri=None, seq=None, cull=None, hull=None, prefix=None, coverage=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared; float64 rays with one origin are
     traced in its frame, ``EYE_FRAME_RAYS_PER_POINT``); seq: tracing order or None;
     cull: the tets' early-exit masks for pts (``cull_masks``), None to compute them, False to
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
     no k-DOP cull; prefix: None, or the tiles' shared walk prefixes (``tile_prefixes``; the rays
-    must be the pixels they were computed for: in pixel order, or mapped by its ``pixels``)."""
+    must be the pixels they were computed for: in pixel order, or mapped by its ``pixels``);
+    coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
+    in the rays' order)."""
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
@@ -432,7 +488,9 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
         pts = pts - origins
     searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
                                       dirs, start, start_face, ignore_tri, t_max, int(step_cap),
-                                      seq, cull, hull, pt, pg, px, out_t, out_face, out_steps,
+                                      seq, cull, hull, pt, pg, px,
+                                      _NO_COVERAGE if coverage is None else coverage,
+                                      out_t, out_face, out_steps,
                                       out_status, out_tet, out_lface, out_bary, out_vid)
     sec = time.perf_counter() - t0
     return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
@@ -510,12 +568,13 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
 
 def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start, t_max,
                      step_cap, start_face=None, ignore_tri=None, pass_origin=True, seq=None,
-                     cull=None, hull=None, prefix=None):
+                     cull=None, hull=None, prefix=None, coverage=None):
     """Trace, continue past surfaces at the origin, retry float32 failures in float64.
 
     origins (n, 3) or (1, 3) (one origin shared by all rays); seq: the tracing order (see
-    ``_walk_kernels._trace_rays``), None for 0..n-1; cull, hull, prefix: early-exit masks,
-    k-DOP and tile-prefix starts for pts (see ``_trace_prepared``; prefixes in float64 only).
+    ``_walk_kernels._trace_rays``), None for 0..n-1; cull, hull, prefix, coverage: early-exit
+    masks, k-DOP, tile-prefix starts and camera coverage for pts (see ``_trace_prepared``;
+    prefixes in float64 only).
     Returns (result dict, rays retried in float64, continuations past a surface at the origin).
     """
     if prefix is not None and precision != "float64":
@@ -524,7 +583,7 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
         cull = _auto_cull(topo, pts, len(dirs))
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                         start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull,
-                        hull=hull, prefix=prefix)
+                        hull=hull, prefix=prefix, coverage=coverage)
     passed = 0
     if pass_origin:
         passed = _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max,

@@ -113,9 +113,12 @@ def test_result_contract(scene, walk_render):
     assert r.lost == 0 and r.step_cap_hits == 0
     assert ((r.face == -1) == np.isinf(r.depth)).all()
     assert r.seconds > 0
-    # rays missing the surfaces' k-DOP are decided without a walk (0 tets), every other ray walks
+    # rays no surface's projection covers, and rays missing the surfaces' k-DOP, are decided
+    # without a walk (0 tets); every other ray walks
     culled = r.steps == 0
-    assert culled.sum() == r.counters["kdop_culled"] > 0 and (r.face[culled] == -1).all()
+    assert r.counters["coverage_culled"] > 0
+    assert culled.sum() == r.counters["coverage_culled"] + r.counters["kdop_culled"]
+    assert (r.face[culled] == -1).all()
     assert (r.steps[~culled] >= 1).all()
     assert 0.2 < (r.face >= 0).mean() < 1.0
     # the reported eye tet contains the eye (exactly: no face sees it outside)
@@ -276,6 +279,157 @@ def test_tile_prefixes_on_a_degenerate_lattice():
         _same_render(got, full)
         assert got.lost == 0 and got.step_cap_hits == 0
         assert (full.face >= 0).mean() > 0.05
+
+
+def _same_render_culled(got, full):
+    """got culls rays that full walks: the same image, faces, depths and shadows; the same
+    steps wherever got walked, and only misses where it did not."""
+    for key in ("face", "depth", "image"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(full, key), err_msg=key)
+    np.testing.assert_array_equal(got.shadowed, full.shadowed)
+    walked = got.steps > 0
+    np.testing.assert_array_equal(got.steps[walked], full.steps[walked])
+    assert (full.face[~walked] < 0).all()
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+def test_coverage_cull_changes_no_result(scene, precision):
+    """Camera rays whose pixel no constrained triangle's projection covers are not walked; the
+    renders must be the same, and the cull must take some rays and fewer steps."""
+    for cam in (CAM, Camera([0.3, 0.2, 1.9], [0.0, -0.5, 0.0], fov_deg=40, width=96,
+                            height=80)):
+        full = render(scene, cam, light=LIGHT, precision=precision, coverage=False)
+        got = render(scene, cam, light=LIGHT, precision=precision)
+        _same_render_culled(got, full)
+        assert full.counters["coverage_culled"] == 0
+        assert got.counters["coverage_culled"] > 0
+        assert got.steps.sum() < full.steps.sum()
+        assert got.lost == 0 and got.step_cap_hits == 0
+
+
+def test_coverage_cull_on_a_degenerate_lattice():
+    """Kuhn lattice cameras (rays exactly through vertices, along edges and faces, and pixel
+    centres exactly on projected lattice vertices): the coverage cull changes no result in
+    either precision."""
+    from deformtet.study.extremes import kuhn_lattice
+
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = ((cen > 5) & (cen < 7)).all(axis=1).astype(int)
+    mesh = TetMesh.from_tets(pts, tets, labels)
+    culled = 0
+    # odd image sizes: the central pixel's ray is a lattice line; with tan(fov / 2) = 1/2 other
+    # pixel rays pass through lattice vertices too
+    for eye, target, fov in (([1.0, 1.0, 1.0], [6.0, 6.0, 6.0], 50),
+                             ([6.0, 6.0, 1.0], [6.0, 6.0, 7.0], 53.13010235415598),
+                             ([1.5, 2.0, 1.0], [6.0, 6.0, 6.5], 50)):
+        cam = Camera(eye, target, fov_deg=fov, width=63, height=63)
+        for precision in ("float64", "float32"):
+            full = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), precision=precision,
+                          tile_prefix=False, coverage=False)
+            got = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), precision=precision)
+            _same_render_culled(got, full)
+            assert got.lost == 0 and got.step_cap_hits == 0
+            culled += got.counters["coverage_culled"]
+    assert culled > 0
+
+
+def test_coverage_cull_keeps_the_float32_walks_hits():
+    """The float32 walk sees float32-rounded vertices: it can hit a triangle whose float64
+    projection misses the pixel centre.  A box edge is placed 1e-5 pixels beside a column of
+    pixel centres, with its vertices' x rounding outwards by more than that in float32: the
+    float32 walk hits there and the float64 walk misses (checked, so the setup stays sensitive),
+    and the coverage cull must keep those rays (its float32 margin covers the rounding)."""
+    from deformtet.study.extremes import kuhn_lattice
+
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = ((cen > 5) & (cen < 7)).all(axis=1).astype(int)
+    w = 63
+    tan = 0.5  # fov 2 atan(1/2): pixel column j looks along x / z = (j - 31) / 63
+    d_t = 1e-5 / 63  # the edge x = 5 of the box's front face is 1e-5 pixels beside column 42
+    eye_x = 100.0  # the eye's coordinates are exact in float32
+    for eye_z in 1.0 + np.arange(64) / 1024.0:
+        x_e = eye_x - (5.0 - eye_z) * (11.0 / 63.0 - d_t)  # the edge's x at the front face
+        if float(np.float32(x_e)) < x_e - 3.0 * d_t * (5.0 - eye_z):  # float32: outwards
+            break
+    else:
+        pytest.fail("no eye position found whose edge rounds outwards")
+    mesh = TetMesh.from_tets(pts + [x_e - 5.0, 0.0, 0.0], tets, labels)
+    cam = Camera([eye_x, 6.0, eye_z], [eye_x, 6.0, 7.0], fov_deg=2 * np.degrees(np.arctan(tan)),
+                 width=w, height=w)
+    f64 = render(mesh, cam, shadows=False, coverage=False)
+    f32 = render(mesh, cam, shadows=False, precision="float32", coverage=False)
+    assert f32.counters["precision_used"] == "float32"
+    only32 = (f32.face >= 0) & (f64.face < 0)
+    assert only32[:, 42].sum() >= 10 and only32[:, :42].sum() == 0
+    got = render(mesh, cam, shadows=False, precision="float32")
+    _same_render_culled(got, f32)
+    assert got.counters["coverage_culled"] > 0
+
+
+def _pixel_ray_points(cam, rows, cols, depth):
+    """Points at distance depth along the rays of pixels (rows, cols)."""
+    _, d = cam.rays()
+    return cam.eye + depth[:, None] * d[rows * cam.width + cols]
+
+
+def test_camera_coverage_is_conservative():
+    """camera_coverage marks every pixel whose ray meets a triangle, also when the ray meets it
+    exactly at a vertex or on an edge, and only pixels near the triangles.  Triangles are built
+    around pixel rays: tiny ones touching a pixel's ray at a vertex (the ray is the only one
+    near them), and ones whose edge passes through two pixel rays."""
+    from deformtet.trace import camera_coverage
+
+    rng = np.random.default_rng(11)
+    cam = Camera([0.2, -0.1, 3.0], [0.0, 0.0, 0.0], fov_deg=35, width=48, height=40)
+    n = 400
+    rows = rng.integers(0, 40, n)
+    cols = rng.integers(0, 48, n)
+    depth = rng.uniform(1.0, 5.0, n)
+    v0 = _pixel_ray_points(cam, rows, cols, depth)
+    # tiny triangles with a vertex on the ray, leaning away from it by 1e-3 pixels' width
+    side = unit(rng.normal(size=(n, 3)))
+    side2 = unit(rng.normal(size=(n, 3)))
+    pix = 2 * np.tan(np.radians(35 / 2)) / 40 * depth[:, None]
+    tri = np.stack([v0, v0 + 0.3 * pix * side, v0 + 0.3 * pix * side2], axis=1)
+    for precision in ("float64", "float32"):
+        for k in range(n):
+            pts = tri[k]
+            mask = camera_coverage(pts, np.array([[0, 1, 2]]), cam, precision)
+            assert mask is not None
+            mask = mask.reshape(40, 48)
+            assert mask[rows[k], cols[k]], (precision, k)
+            # and nothing far away: within the pixels around it
+            far = np.ones_like(mask, dtype=bool)
+            far[max(rows[k] - 1, 0):rows[k] + 2, max(cols[k] - 1, 0):cols[k] + 2] = False
+            assert not mask[far].any(), (precision, k)
+    # edges exactly through two pixel rays: both pixels marked
+    for k in range(100):
+        r2, c2 = rng.integers(0, 40), rng.integers(0, 48)
+        a = _pixel_ray_points(cam, np.array([rows[k]]), np.array([cols[k]]), depth[k:k + 1])[0]
+        b = _pixel_ray_points(cam, np.array([r2]), np.array([c2]), np.array([depth[k]]))[0]
+        c = a + (b - a) * 0.5 + 0.01 * unit(rng.normal(size=3)) * np.linalg.norm(b - a)
+        mask = camera_coverage(np.stack([a, b, c]), np.array([[0, 1, 2]]), cam).reshape(40, 48)
+        assert mask[rows[k], cols[k]] and mask[r2, c2]
+
+
+def test_camera_coverage_near_and_behind_the_eye():
+    """A triangle reaching the eye's plane leaves nothing culled (None); one wholly behind the
+    eye marks nothing; one in front marks its pixels."""
+    from deformtet.trace import camera_coverage
+
+    cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=32, height=32)
+    faces = np.array([[0, 1, 2]])
+    front = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 0.0]])
+    got = camera_coverage(front, faces, cam)
+    assert got is not None and 0 < got.sum() < 32 * 32
+    behind = front + [0.0, 0.0, 3.0]
+    assert camera_coverage(behind, faces, cam).sum() == 0
+    straddling = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 2.5]])
+    assert camera_coverage(straddling, faces, cam) is None
+    in_plane = np.array([[-0.1, -0.1, 2.0], [0.1, -0.1, 2.0], [0.0, 0.1, 2.0]])
+    assert camera_coverage(in_plane, faces, cam) is None
 
 
 def test_tile_certificate_holds_inside_the_cone():
