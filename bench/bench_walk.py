@@ -13,10 +13,11 @@ computation included) and Embree's trace of the same rays in the same order, wit
 with all threads.  Reported per configuration: tets visited per ray (all rays, and
 rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from
 the fastest repeat, the figure least disturbed by other processes on a shared machine), rays
-per second and the walk / Embree trace-time ratio (medians).  Tets per ray are also reported
-without the k-DOP ray cull and the early exit beyond the constrained faces' box (every miss
-walked to the domain boundary, as in the seed paper), and how many rays the k-DOP cull decides
-without a walk.  The load average is printed before and after: on a loaded machine every
+per second and the walk / Embree trace-time ratio (medians).  Every configuration runs once
+per repeat, in turn, so a disturbance of a shared machine hits all of them alike.  Tets per ray
+are also reported without the k-DOP ray cull and the early exit beyond the constrained faces'
+box (every miss walked to the domain boundary, as in the seed paper), and how many rays the
+k-DOP cull decides without a walk.  The load average is printed before and after: on a loaded machine every
 figure is pessimistic.  Also checks the full image against Embree (hit/miss agreement, float64
 depth on the faces both report), that the tile prefixes and the coverage cull change no
 result, and reports what float32 costs in depth.
@@ -32,15 +33,6 @@ import numpy as np
 import deformtet
 from deformtet import trace
 from deformtet.camera import Camera
-
-
-def _runs(fn, repeats):
-    """(median, min) of the kernel seconds reported by fn() over repeats, and the last output."""
-    secs = []
-    for _ in range(repeats):
-        out = fn()
-        secs.append(out["seconds"])
-    return float(np.median(secs)), float(np.min(secs)), out
 
 
 def main(argv=None):
@@ -98,14 +90,18 @@ def main(argv=None):
 
     # render()'s camera coverage cull, computed per frame (its time is added to the trace's):
     # the rays whose pixel no constrained triangle's projection covers are not walked
-    def coverage(prec):
+    def coverage(prec, tiles_of=None):
+        """(mask in tile order or None, per-tile flags or None, seconds)."""
         t_c = time.perf_counter()
         m = trace.camera_coverage(mesh.points, mesh.surface_faces, cam, prec)
+        act = None
+        if m is not None and tiles_of is not None:
+            act = trace.tiles_covered(m, args.size, args.size, tiles_of)
         m = None if m is None else m[order]
-        return m, time.perf_counter() - t_c
+        return m, act, time.perf_counter() - t_c
 
     def walk(prec, cull=None, cover=False):
-        cv, t_c = coverage(prec) if cover else (None, 0.0)
+        cv, _, t_c = coverage(prec) if cover else (None, None, 0.0)
         r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
                                   trace.DEFAULT_STEP_CAP,
                                   cull=culls[prec] if cull is None else cull,
@@ -122,10 +118,11 @@ def main(argv=None):
     corners = _tile_corners(args.size, args.size, PREFIX_TILE)
 
     def walk_prefix(cover=False):
-        cv, t_c = coverage("float64") if cover else (None, 0.0)
+        cv, act, t_c = coverage("float64", PREFIX_TILE) if cover else (None, None, 0.0)
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
-                                 args.size, PREFIX_TILE, culls["float64"], tiles=tiles)
+                                 args.size, PREFIX_TILE, culls["float64"], tiles=tiles,
+                                 active=act)
         t_p = time.perf_counter() - t_p
         r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
                                   trace.DEFAULT_STEP_CAP, cull=culls["float64"],
@@ -158,33 +155,42 @@ def main(argv=None):
     results = {}
     for threads in (args.threads or sorted({1, all_threads})):
         numba.set_num_threads(threads)
-        emb = {}
-        if es is not None:
-            for name, scene in (("embree robust", es), ("embree fast", es_fast)):
-                def run_e(scene=scene):
-                    scene.intersect(o, d, refine=False, n_threads=threads)
-                    return scene.timings["trace"]
-                vals = [run_e() for _ in range(args.repeats)]
-                emb[name] = float(np.median(vals))
-        configs = (("float64", "walk f64", lambda: walk("float64")),
+        configs = [("float64", "walk f64", lambda: walk("float64")),
                    ("float32", "walk f32", lambda: walk("float32")),
                    ("prefix", "walk f64 + prefixes", walk_prefix),
                    ("render64", "render() f64", lambda: walk_prefix(cover=True)),
-                   ("render32", "render() f32", lambda: walk("float32", cover=True)))
-        for key, name, fn in configs:
-            sec, fastest, r = _runs(fn, args.repeats)
+                   ("render32", "render() f32", lambda: walk("float32", cover=True))]
+        if es is not None:
+            for key, scene in (("embree robust", es), ("embree fast", es_fast)):
+                def run_e(scene=scene):
+                    scene.intersect(o, d, refine=False, n_threads=threads)
+                    return {"seconds": scene.timings["trace"]}
+                configs.append((key, key, run_e))
+        # every configuration once per repeat, in turn: a disturbance of the shared machine
+        # hits them alike, so the ratios of medians hold
+        secs = {key: [] for key, _, _ in configs}
+        last_out = {}
+        for _ in range(args.repeats):
+            for key, _, fn in configs:
+                last_out[key] = fn()
+                secs[key].append(last_out[key]["seconds"])
+        emb = float(np.median(secs["embree robust"])) if es is not None else float("nan")
+        for key, name, _ in configs:
+            sec = float(np.median(secs[key]))
+            fastest = float(np.min(secs[key]))
+            if key.startswith("embree"):
+                print(f"{threads:>7} {name:<20} {sec:>8.4f} {n / sec / 1e6:>8.2f} {'':>9} "
+                      f"{'':>9} {'':>13} {'':>10} {sec / emb:>10.2f}")
+                continue
+            r = last_out[key]
             steps = r["steps"].astype(np.int64)
             hit = r["face"] >= 0
-            ratio = sec / emb["embree robust"] if emb else float("nan")
             results[(threads, key)] = (sec, r)
             print(f"{threads:>7} {name:<20} {sec:>8.4f} {n / sec / 1e6:>8.2f} "
                   f"{steps.mean():>9.1f} {steps[hit].mean():>9.1f} "
                   f"{sec * threads / steps.sum() * 1e9:>13.2f} "
                   f"{fastest * threads / steps.sum() * 1e9:>10.2f} "
-                  f"{ratio:>10.2f}")
-        for name, sec in emb.items():
-            print(f"{threads:>7} {name:<20} {sec:>8.4f} {n / sec / 1e6:>8.2f} {'':>9} {'':>9} "
-                  f"{'':>13} {'':>10} {sec / emb['embree robust']:>10.2f}")
+                  f"{sec / emb:>10.2f}")
     numba.set_num_threads(all_threads)
 
     print(f"load average after: {os.getloadavg()[0]:.2f}")

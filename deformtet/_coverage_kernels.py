@@ -73,6 +73,7 @@ def _coverage_chunk(P, F, f0, f1, eye, B, tx, ty, w, h, rel, out):
     eye's plane by more than the slack cannot be reached by the walk, which moves forward.
     """
     sc = w / (2.0 * tx)  # pixels per tangent-plane unit (the same vertically: tx / ty = w / h)
+    # (so pixel coordinates are (x / z) sc + w / 2 and h / 2 - (y / z) sc)
     angle = 1.0 + tx + ty
     ex, ey, ez = eye[0], eye[1], eye[2]
     eye_max = max(abs(ex), abs(ey), abs(ez))
@@ -89,18 +90,22 @@ def _coverage_chunk(P, F, f0, f1, eye, B, tx, ty, w, h, rel, out):
         if zmin <= near:
             return 1
         # continuous pixel coordinates: pixel (i, j)'s centre is at (i + 0.5, j + 0.5)
-        c0 = (x0 / z0 / tx + 1.0) * (0.5 * w)
-        c1 = (x1 / z1 / tx + 1.0) * (0.5 * w)
-        c2 = (x2 / z2 / tx + 1.0) * (0.5 * w)
-        r0 = (1.0 - y0 / z0 / ty) * (0.5 * h)
-        r1 = (1.0 - y1 / z1 / ty) * (0.5 * h)
-        r2 = (1.0 - y2 / z2 / ty) * (0.5 * h)
+        iz0 = 1.0 / z0
+        iz1 = 1.0 / z1
+        iz2 = 1.0 / z2
+        c0 = x0 * iz0 * sc + 0.5 * w
+        c1 = x1 * iz1 * sc + 0.5 * w
+        c2 = x2 * iz2 * sc + 0.5 * w
+        r0 = 0.5 * h - y0 * iz0 * sc
+        r1 = 0.5 * h - y1 * iz1 * sc
+        r2 = 0.5 * h - y2 * iz2 * sc
         cmin = min(c0, c1, c2)
         cmax = max(c0, c1, c2)
         rmin = min(r0, r1, r2)
         rmax = max(r0, r1, r2)
         big = max(abs(cmin), abs(cmax), abs(rmin), abs(rmax))
-        m = PIXEL_MARGIN + 16.0 * _EPS * big + sc * angle * (64.0 * _EPS + slack / zmin)
+        m = (PIXEL_MARGIN + 16.0 * _EPS * big
+             + sc * angle * (64.0 * _EPS + slack * max(iz0, iz1, iz2)))
         j0 = max(0.0, math.ceil(cmin - m - 0.5))
         j1 = min(w - 1.0, math.floor(cmax + m - 0.5))
         i0 = max(0.0, math.ceil(rmin - m - 0.5))
@@ -157,3 +162,19 @@ def _cam(P, v, ex, ey, ez, B):
             qx * B[1, 0] + qy * B[1, 1] + qz * B[1, 2],
             qx * B[2, 0] + qy * B[2, 1] + qz * B[2, 2],
             max(abs(qx), abs(qy), abs(qz)))
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _tiles_covered(mask, h, w, tile, out):
+    """out[tile row * tiles per row + tile column] = 1 when a pixel of that tile of mask
+    (h * w, row-major) is set (out zeroed; tiles of tile x tile pixels, row by row)."""
+    ntj = (w + tile - 1) // tile
+    for i in range(h):
+        base = (i // tile) * ntj
+        for tj in range(ntj):
+            if out[base + tj]:
+                continue
+            for j in range(tj * tile, min(w, (tj + 1) * tile)):
+                if mask[i * w + j]:
+                    out[base + tj] = 1
+                    break

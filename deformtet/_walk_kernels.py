@@ -1013,14 +1013,15 @@ def _certified(P, p, q, ox, oy, oz, C, c0, m0):
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, max_steps, out):
+def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
     """Per tile j (corner rays C[4 j:4 j + 4]): the tets every ray of the tile walks in common.
 
     From the eye's tet t0, step while each sign the walk's step uses is certified for the whole
     tile (``_certified``) and the face stepped through is interior with no early-exit bits.
     out[j] = (tet, face, pre): the tet where the tile's rays start their own walks, the local
     face they entered it through and the tets visited before it; (t0, -1, 0) when no step is
-    shared (the rays start at t0).
+    shared (the rays start at t0), and for the tiles with A[j] == 0 (A: (nt,) uint8, or empty
+    for every tile): tiles whose rays are not walked.
     """
     R = R2.ravel()
     P = pts.ravel()
@@ -1030,6 +1031,8 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, max_steps, out):
         out[j, 0] = t0
         out[j, 1] = -1
         out[j, 2] = 0
+        if A.shape[0] > 0 and A[j] == 0:
+            continue
         # the exit face of t0: its three edges, in outward order, certified +1
         f = -1
         for ff in range(4):

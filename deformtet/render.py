@@ -400,12 +400,15 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         _sk.gather_rows(order, pixel_dirs, dirs)
         start = np.full(n, eye_l[0], dtype=np.int64)
         cov = None
+        active = None
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
             cmask = _trace.camera_coverage(mesh.points, mesh.surface_faces, camera, used)
             if cmask is not None:
                 cov = cmask[order]  # in the rays' (tile) order
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))
+                if used == "float64" and tile_prefix:  # tiles with no walked ray: no prefix
+                    active = _trace.tiles_covered(cmask, h, w, PREFIX_TILE)
             timings["coverage"] = time.perf_counter() - t0
         prefix = None
         if used == "float64" and tile_prefix:
@@ -413,7 +416,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             t0 = time.perf_counter()
             prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], pixel_dirs,
                                           _tile_corners(h, w, PREFIX_TILE), w, PREFIX_TILE, cull,
-                                          tiles=_prefix_tile_of_ray(h, w))
+                                          tiles=_prefix_tile_of_ray(h, w), active=active)
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),

@@ -366,10 +366,12 @@ def kdop_bounds(topo, pts, precision, origins) -> np.ndarray:
 
 
 _NO_KDOP = np.empty(0, np.float64)
+_NO_COVERAGE = np.empty(0, np.uint8)
 _NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64), np.empty(0, np.int64))
 
 
-def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, tiles=None):
+def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, tiles=None,
+                  active=None):
     """The walk prefixes shared per image tile by rays from one eye (float64 walk only).
 
     dirs (n, 3): the rays' directions, row-major pixels of an image ``width`` wide; corners
@@ -377,13 +379,16 @@ def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, til
     pixels, row by row).  Every ray of a tile walks, from eye_tet (layout index), the tets its
     tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  tiles (n,)
     int64: when the rays to trace are not in pixel order, the tile of each (dirs stays in pixel
-    order).  Returns the ``prefix`` argument of ``_trace_prepared``: ((nt, 3) int64 (start tet,
-    entry face, tets before it) per tile, (width, tile, tiles per row), tiles or empty).
+    order).  active (nt,) uint8: 0 for the tiles none of whose rays is walked (the coverage
+    cull), which get no prefix; None for every tile.  Returns the ``prefix`` argument of
+    ``_trace_prepared``: ((nt, 3) int64 (start tet, entry face, tets before it) per tile,
+    (width, tile, tiles per row), tiles or empty).
     """
     out = np.empty((len(corners), 3), np.int64)
     c = np.ascontiguousarray(dirs[corners.reshape(-1)], dtype=np.float64)
+    act = _NO_COVERAGE if active is None else np.ascontiguousarray(active, np.uint8)
     _k._tile_prefixes(topo.rec, pts, float(eye[0]), float(eye[1]), float(eye[2]),
-                      int(eye_tet), c, cull, TILE_PREFIX_MAX, out)
+                      int(eye_tet), c, cull, act, TILE_PREFIX_MAX, out)
     tl = np.empty(0, np.int64) if tiles is None else np.ascontiguousarray(tiles, np.int64)
     return out, np.array([width, tile, -(-width // tile)], np.int64), tl
 
@@ -393,7 +398,6 @@ def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, til
 #: rounding of the walk's vertices, origin and projections.
 COVERAGE_SLACK = 128.0
 _UNIT_ROUNDOFF = {"float64": 2.0**-53, "float32": 2.0**-24}
-_NO_COVERAGE = np.empty(0, np.uint8)
 
 
 def camera_coverage(points, faces, camera, precision="float64"):
@@ -438,6 +442,17 @@ def camera_coverage(points, faces, camera, precision="float64"):
     if _ck._coverage(P, F, eye, basis, tan_x, tan_y, w, h,
                      COVERAGE_SLACK * _UNIT_ROUNDOFF[precision], numba.get_num_threads(), out):
         return None
+    return out
+
+
+def tiles_covered(mask, height, width, tile):
+    """(nt,) uint8: 1 for the image tiles (``tile`` x ``tile`` pixels, row by row) holding a
+    pixel of ``mask`` ((height * width,) uint8, row-major; ``camera_coverage``)."""
+    from . import _coverage_kernels as _ck
+
+    out = np.zeros(-(-height // tile) * -(-width // tile), np.uint8)
+    _ck._tiles_covered(np.ascontiguousarray(mask, np.uint8), int(height), int(width), int(tile),
+                       out)
     return out
 
 

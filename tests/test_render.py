@@ -368,6 +368,18 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     assert got.counters["coverage_culled"] > 0
 
 
+def test_tiles_covered_matches_numpy():
+    from deformtet.trace import tiles_covered
+
+    rng = np.random.default_rng(3)
+    for h, w, tile in ((64, 64, 8), (37, 50, 8), (5, 3, 4), (40, 48, 16)):
+        mask = (rng.random(h * w) < 0.01).astype(np.uint8)
+        pad = np.zeros((-(-h // tile) * tile, -(-w // tile) * tile), np.uint8)
+        pad[:h, :w] = mask.reshape(h, w)
+        want = pad.reshape(pad.shape[0] // tile, tile, pad.shape[1] // tile, tile).any(axis=(1, 3))
+        np.testing.assert_array_equal(tiles_covered(mask, h, w, tile), want.ravel())
+
+
 def _pixel_ray_points(cam, rows, cols, depth):
     """Points at distance depth along the rays of pixels (rows, cols)."""
     _, d = cam.rays()
