@@ -17,8 +17,8 @@ per second and the walk / Embree trace-time ratio (medians).  Every configuratio
 per repeat, in turn, so a disturbance of a shared machine hits all of them alike.  Tets per ray
 are also reported without the k-DOP ray cull and the early exit beyond the constrained faces'
 box (every miss walked to the domain boundary, as in the seed paper), and how many rays the
-k-DOP cull decides without a walk.  The load average is printed before and after: on a loaded machine every
-figure is pessimistic.  Also checks the full image against Embree (hit/miss agreement, float64
+k-DOP cull decides without a walk.  The load average is printed before and after: on a
+loaded machine every figure is pessimistic.  Also checks the full image against Embree (hit/miss agreement, float64
 depth on the faces both report), that the tile prefixes and the coverage cull change no
 result, and reports what float32 costs in depth.
 """
