@@ -10,17 +10,17 @@ as render() passes them; float64 also with render()'s tile prefixes, their per-f
 computation included in the time), render()'s whole primary-ray path ("render() f64": the
 camera coverage cull and the tile prefixes; "render() f32": the coverage cull; their per-frame
 computation included) and Embree's trace of the same rays in the same order, with 1 thread and
-with all threads.  Reported per configuration: tets visited per ray (all rays, and
-rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from
-the fastest repeat, the figure least disturbed by other processes on a shared machine), rays
-per second and the walk / Embree trace-time ratio (medians).  Every configuration runs once
-per repeat, in turn, so a disturbance of a shared machine hits all of them alike.  Tets per ray
-are also reported without the k-DOP ray cull and the early exit beyond the constrained faces'
-box (every miss walked to the domain boundary, as in the seed paper), and how many rays the
-k-DOP cull decides without a walk.  The load average is printed before and after: on a
-loaded machine every figure is pessimistic.  Also checks the full image against Embree (hit/miss agreement, float64
-depth on the faces both report), that the tile prefixes and the coverage cull change no
-result, and reports what float32 costs in depth.
+with all threads. Reported per configuration: tets visited per ray (all rays, and rays that
+hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
+repeat, the figure least disturbed by other processes on a shared machine), rays per second and
+the walk / Embree trace-time ratio (medians). Every configuration runs once per repeat, in
+turn, so a disturbance of a shared machine hits all of them alike. Tets per ray are also
+reported without the k-DOP ray cull and the early exit beyond the constrained faces' box (every
+miss walked to the domain boundary, as in the seed paper), and how many rays the k-DOP cull
+decides without a walk. The load average is printed before and after: on a loaded machine every
+figure is pessimistic. Also checks the full image against Embree (hit/miss agreement, float64
+depth on the faces both report), that the tile prefixes and the coverage cull change no result,
+and reports what float32 costs in depth.
 """
 from __future__ import annotations
 
