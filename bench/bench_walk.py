@@ -105,7 +105,7 @@ def main(argv=None):
         r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
                                   trace.DEFAULT_STEP_CAP,
                                   cull=culls[prec] if cull is None else cull,
-                                  hull=hulls[prec], coverage=cv)
+                                  hull=hulls[prec] if cv is None else False, coverage=cv)
         r["seconds"] += t_c
         return r
 
@@ -126,7 +126,8 @@ def main(argv=None):
         t_p = time.perf_counter() - t_p
         r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
                                   trace.DEFAULT_STEP_CAP, cull=culls["float64"],
-                                  hull=hulls["float64"], prefix=pf, coverage=cv)
+                                  hull=hulls["float64"] if cv is None else False, prefix=pf,
+                                  coverage=cv)
         r["seconds"] += t_p + t_c
         return r
 

@@ -193,12 +193,12 @@ class RenderResult:
         ``precision_used`` (``"float64"`` when float32 was asked for but the frame failed
         :func:`deformtet.trace.check_float32`; ``"accelerator"`` with an accelerator),
         ``precision_reason`` (why, or ''), ``origin_on_surface`` (primary rays continued past
-        a surface triangle through the eye), ``kdop_culled`` (primary rays missing the k-DOP
-        bound of the surfaces: misses with 0 tets visited, see
-        :func:`deformtet.trace.kdop_bounds`), ``coverage_culled`` (primary rays whose pixel no
+        a surface triangle through the eye), ``coverage_culled`` (primary rays whose pixel no
         constrained triangle's projection covers: misses with 0 tets visited, see
-        ``coverage``; counted before the k-DOP), ``tile_prefix_steps`` (primary-ray steps
-        walked once per tile instead of once per ray, see ``tile_prefix``).
+        ``coverage``), ``kdop_culled`` (without the coverage cull: primary rays missing the
+        k-DOP bound of the surfaces, misses with 0 tets visited, see
+        :func:`deformtet.trace.kdop_bounds`), ``tile_prefix_steps`` (primary-ray steps walked
+        once per tile instead of once per ray, see ``tile_prefix``).
     eye_tet : int or None
         Mesh tet containing the eye (walk only): pass it as ``start_tet`` next frame.
     """
@@ -348,7 +348,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         Walk only the camera rays whose pixel centre lies within a margin of the projection of
         a constrained triangle (:func:`deformtet.trace.camera_coverage`, once per frame); the
         others cannot hit anything and are misses with 0 tets visited
-        (``counters["coverage_culled"]``).  The margin exceeds every rounding of the walk, so
+        (``counters["coverage_culled"]``); the k-DOP ray cull, which it subsumes, is then not
+        run.  The margin exceeds every rounding of the walk, so
         the results are the same; False walks every ray (for measurements and tests).  No ray
         is culled when a triangle reaches the eye's plane.
 
@@ -420,7 +421,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, cull=cull, prefix=prefix, coverage=cov)
+            dirs, start, np.full(n, np.inf), cap, cull=cull, prefix=prefix, coverage=cov,
+            hull=None if cov is None else False)  # the coverage cull subsumes the k-DOP's
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]
