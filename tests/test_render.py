@@ -283,12 +283,15 @@ def test_tile_prefixes_on_a_degenerate_lattice():
 
 def _same_render_culled(got, full):
     """got culls rays that full walks: the same image, faces, depths and shadows; the same
-    steps wherever got walked, and only misses where it did not."""
+    steps wherever got walked to a hit, and only misses where it did not walk (a ray it keeps
+    but that misses takes no early exit, so only its count of tets may differ)."""
     for key in ("face", "depth", "image"):
         np.testing.assert_array_equal(getattr(got, key), getattr(full, key), err_msg=key)
     np.testing.assert_array_equal(got.shadowed, full.shadowed)
     walked = got.steps > 0
-    np.testing.assert_array_equal(got.steps[walked], full.steps[walked])
+    hit = got.face >= 0
+    np.testing.assert_array_equal(got.steps[hit], full.steps[hit])
+    assert (got.steps[walked & ~hit] >= full.steps[walked & ~hit]).all()
     assert (full.face[~walked] < 0).all()
 
 
