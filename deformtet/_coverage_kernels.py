@@ -6,6 +6,13 @@ projected and the pixel centres within a margin of its projection are marked; a 
 no triangle marks cannot hit anything, and the walk does not start for it.  The margin exceeds
 every rounding between the walk's decision and this test (``_coverage``'s docstring), so the cull
 changes no result: the tests compare every render against one without it.
+
+Triangles a walk from the eye cannot reach first are left out: a walk crosses only
+unconstrained faces before its hit, so it reaches a triangle from a tet of the eye's component
+(``_components``); a triangle with no such tet beside it is skipped, and one reached from one
+side only is skipped when the eye lies beyond its plane on the other side by more than the
+walk's rounding could make up for (``_beyond``): the back faces of a closed surface seen from
+outside, about half the triangles.
 """
 from __future__ import annotations
 
@@ -28,20 +35,23 @@ _EPS = 2.0**-52
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def _coverage(P, F, eye, B, tx, ty, w, h, rel, nth, out):
+def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, out):
     """Mark in out (h * w, uint8; row-major pixels) every pixel whose centre lies within the
     margin of the projection of a triangle F (k, 3) of the points P (m, 3), 0 elsewhere; the
     camera is eye (3,), B (3, 3) the rows forward, right, up, tx / ty the tangents of the half
-    angles.  Returns 1 when a triangle reaches the eye's plane (nothing may be culled; out is
-    then meaningless).  One chunk of triangles per thread, each marking its own image, then an
+    angles; M (k,) int8, or empty for 0 everywhere: per triangle 2 to skip it, +1 / -1 to skip
+    it when the eye lies beyond its plane on the side its normal (in F's order, times M) points
+    to, by more than the margin of ``_beyond`` (see ``trace.camera_coverage``), 0 to keep it.
+    Returns 1 when a kept triangle reaches the eye's plane (nothing may be culled; out is then
+    meaningless).  One chunk of triangles per thread, each marking its own image, then an
     OR of the images (no two threads write one byte); nth: the number of chunks.
     """
     k = F.shape[0]
     buf = np.zeros((nth, h * w), np.uint8)
     full = np.zeros(nth, np.int64)
     for c in prange(nth):
-        full[c] = _coverage_chunk(P, F, c * k // nth, (c + 1) * k // nth, eye, B, tx, ty, w, h,
-                                  rel, buf[c])
+        full[c] = _coverage_chunk(P, F, M, c * k // nth, (c + 1) * k // nth, eye, B, tx, ty, w,
+                                  h, rel, buf[c])
     for q in prange(h * w):
         v = np.uint8(0)
         for c in range(nth):
@@ -51,7 +61,7 @@ def _coverage(P, F, eye, B, tx, ty, w, h, rel, nth, out):
 
 
 @nb.njit(cache=True, error_model="numpy", nogil=True)
-def _coverage_chunk(P, F, f0, f1, eye, B, tx, ty, w, h, rel, out):
+def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
     """``_coverage`` for the triangles F[f0:f1] (out zeroed), without threads.  Returns 1 when
     one of them reaches the eye's plane.
 
@@ -77,7 +87,10 @@ def _coverage_chunk(P, F, f0, f1, eye, B, tx, ty, w, h, rel, out):
     angle = 1.0 + tx + ty
     ex, ey, ez = eye[0], eye[1], eye[2]
     eye_max = max(abs(ex), abs(ey), abs(ez))
+    use_m = M.shape[0] > 0
     for f in range(f0, f1):
+        if use_m and M[f] == 2:
+            continue  # no side of it is in the eye's component: the walk never reaches it
         z0, x0, y0, q0 = _cam(P, F[f, 0], ex, ey, ez, B)
         z1, x1, y1, q1 = _cam(P, F[f, 1], ex, ey, ez, B)
         z2, x2, y2, q2 = _cam(P, F[f, 2], ex, ey, ez, B)
@@ -85,6 +98,9 @@ def _coverage_chunk(P, F, f0, f1, eye, B, tx, ty, w, h, rel, out):
         qmax = max(q0, q1, q2)
         slack = rel * (qmax + 2.0 * eye_max)  # rel times max |p| + |eye| over the triangle
         near = NEAR_PLANE_REL * qmax + slack
+        if use_m and M[f] != 0 and _beyond(P, F[f, 0], F[f, 1], F[f, 2], ex, ey, ez,
+                                           np.float64(M[f]), slack):
+            continue  # reached only from the side the eye is not on
         if max(z0, z1, z2) < -near:
             continue  # wholly behind the eye: no forward ray comes within slack of it
         if zmin <= near:
@@ -144,6 +160,45 @@ def _coverage_chunk(P, F, f0, f1, eye, B, tx, ty, w, h, rel, out):
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
+def _beyond(P, ia, ib, ic, ex, ey, ez, sign, slack):
+    """Whether the eye lies on the side of the triangle's plane its normal sign * (b - a) x
+    (c - a) points to, farther than a walk's rounding could make up for: s = sign n . (eye - a)
+    above ``16 slack L (|eye - a| + L) + 16 * 2^-52 L^2 |eye - a|`` (L: its longest edge).
+
+    Why: the walk leaves a tet through a face only when the face's three edge signs, exact for
+    the computed projections, are +1 in the tet's outward order: the computed projection of the
+    face has positive area, and the true ray passes within slack of the face.  Each computed
+    projected vertex is within slack of the exact one and projected edges are at most sqrt(3)
+    times longer than in 3D, so the exact projected area, area * (d . n_out) / d_kz with d a
+    unit vector and d_kz <= 1, exceeds -(2 sqrt(3) slack L + 2 slack^2): d . n_out > -(3.5 slack
+    L + 2 slack^2) / area.  With the eye at distance delta = s / |n| on the side n_out points
+    to, the ray's distance to the plane, delta + t d . n_out, is within slack of 0 at the face,
+    where t <= D = |eye - a| + L + slack: impossible when delta > slack (2 + (3.5 L + 2 slack)
+    D / area), which the bound implies (s = 2 area delta, 2 area <= 0.87 L^2 and D >= L); the
+    last term bounds the rounding of s itself.
+    """
+    ax = P[ia, 0]
+    ay = P[ia, 1]
+    az = P[ia, 2]
+    ux = P[ib, 0] - ax
+    uy = P[ib, 1] - ay
+    uz = P[ib, 2] - az
+    vx = P[ic, 0] - ax
+    vy = P[ic, 1] - ay
+    vz = P[ic, 2] - az
+    qx = ex - ax
+    qy = ey - ay
+    qz = ez - az
+    s = sign * ((uy * vz - uz * vy) * qx + (uz * vx - ux * vz) * qy + (ux * vy - uy * vx) * qz)
+    lu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    lv = math.sqrt(vx * vx + vy * vy + vz * vz)
+    lw = math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2)
+    L = max(lu, lv, lw)
+    Q = math.sqrt(qx * qx + qy * qy + qz * qz)
+    return s > 16.0 * slack * L * (Q + L) + 16.0 * _EPS * L * L * Q
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def _edge(ca, ra, cb, rb, s, me):
     """(A, Bc, C) with A pr + Bc pc + C = s * cross(b - a, p - a) + me for p = (pr, pc)."""
     ex = cb - ca
@@ -178,3 +233,58 @@ def _tiles_covered(mask, h, w, tile, out):
                 if mask[i * w + j]:
                     out[base + tj] = 1
                     break
+
+
+_FV = np.array(((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)), dtype=np.int64)  # outward order
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _components(R2, comp):
+    """comp[t]: the connected component of tet t across unconstrained faces (R2: the walk's
+    records, codes >= 0 for an interior unconstrained face); a walk from a tet visits only tets
+    of its component before it reaches a constrained face."""
+    m = R2.shape[0]
+    comp[:] = -1
+    stack = np.empty(m, np.int64)
+    nc = 0
+    for s in range(m):
+        if comp[s] >= 0:
+            continue
+        comp[s] = nc
+        top = 0
+        stack[0] = s
+        while top >= 0:
+            t = stack[top]
+            top -= 1
+            for f in range(4):
+                code = R2[t, 4 + f]
+                if code >= 0:
+                    u = code >> 2
+                    if comp[u] < 0:
+                        comp[u] = nc
+                        top += 1
+                        stack[top] = u
+        nc += 1
+    return nc
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _face_sides(R2, SF, side_tet, side_sign):
+    """For each constrained triangle q (SF (k, 3): its vertices in layout ids, in the order of
+    ``mesh.surface_faces``): the tets on its sides (side_tet (k, 2), -1 for none) and whether
+    SF's order is that tet's outward order of the face (side_sign +1) or the reverse (-1)."""
+    side_tet[:] = -1
+    side_sign[:] = 0
+    for t in range(R2.shape[0]):
+        for f in range(4):
+            code = R2[t, 4 + f]
+            if code > -2:
+                continue
+            q = -2 - code
+            s = 0 if side_tet[q, 0] < 0 else 1
+            side_tet[q, s] = t
+            a = R2[t, _FV[f, 0]]
+            b = R2[t, _FV[f, 1]]
+            same = ((a == SF[q, 0] and b == SF[q, 1]) or (a == SF[q, 1] and b == SF[q, 2])
+                    or (a == SF[q, 2] and b == SF[q, 0]))
+            side_sign[q, s] = 1 if same else -1

@@ -404,7 +404,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         active = None
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
-            cmask = _trace.camera_coverage(mesh.points, mesh.surface_faces, camera, used)
+            cmask = _trace.camera_coverage(mesh.points, mesh.surface_faces, camera, used,
+                                           modes=topo.coverage_modes(mesh, eye_l[0]))
             if cmask is not None:
                 cov = cmask[order]  # in the rays' (tile) order
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))

@@ -141,6 +141,36 @@ class _Topology:
         #: layout ids of the constrained faces' vertices (their box bounds every hit)
         self.surf_verts = np.ascontiguousarray(v_o2n[np.unique(sf)], dtype=np.int64)
 
+    def coverage_modes(self, mesh, eye_tet: int) -> np.ndarray:
+        """(k,) int8 per constrained triangle, for the coverage cull of an eye in layout tet
+        eye_tet (``camera_coverage``): 2 when no tet beside it is in the eye's component (tets
+        joined across unconstrained faces: a walk from the eye reaches the triangle only from
+        that component), +1 / -1 when one side is (the triangle's normal, in
+        ``mesh.surface_faces`` order times this sign, points away from that side), 0 when both
+        are.  The components and sides are computed once per topology, the modes once per eye
+        component."""
+        from . import _coverage_kernels as _ck
+
+        if getattr(self, "_sides", None) is None:
+            comp = np.empty(self.n_tets, np.int64)
+            _ck._components(self.rec, comp)
+            sf = np.ascontiguousarray(
+                self.vert_old2new[np.asarray(mesh.surface_faces, dtype=np.int64)])
+            side_tet = np.empty((len(sf), 2), np.int64)
+            side_sign = np.empty((len(sf), 2), np.int8)
+            _ck._face_sides(self.rec, sf, side_tet, side_sign)
+            self._sides = (comp, side_tet, side_sign)
+            self._modes = (-1, None)
+        comp, side_tet, side_sign = self._sides
+        c = int(comp[eye_tet])
+        if self._modes[0] != c:
+            ins = (side_tet >= 0) & (comp[np.maximum(side_tet, 0)] == c)
+            modes = np.where(ins[:, 0] & ins[:, 1], 0,
+                             np.where(ins[:, 0], side_sign[:, 0],
+                                      np.where(ins[:, 1], side_sign[:, 1], 2))).astype(np.int8)
+            self._modes = (c, modes)
+        return self._modes[1]
+
     def points(self, mesh, precision: str) -> np.ndarray:
         """(n, 3) current points in layout order, float64 or float32."""
         dt = np.float32 if precision == "float32" else np.float64
@@ -367,6 +397,7 @@ def kdop_bounds(topo, pts, precision, origins) -> np.ndarray:
 
 _NO_KDOP = np.empty(0, np.float64)
 _NO_COVERAGE = np.empty(0, np.uint8)
+_NO_COVERAGE_MODES = np.empty(0, np.int8)
 _NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64), np.empty(0, np.int64))
 
 
@@ -400,7 +431,7 @@ COVERAGE_SLACK = 128.0
 _UNIT_ROUNDOFF = {"float64": 2.0**-53, "float32": 2.0**-24}
 
 
-def camera_coverage(points, faces, camera, precision="float64"):
+def camera_coverage(points, faces, camera, precision="float64", modes=None):
     """The pixels whose camera rays may hit one of the triangles: the camera coverage cull.
 
     Every triangle in front of the eye is projected into the image and the pixel centres within
@@ -416,6 +447,12 @@ def camera_coverage(points, faces, camera, precision="float64"):
     camera : deformtet.camera.Camera
     precision : {"float64", "float32"}
         The walk's precision (float32 needs a wider margin).
+    modes : (k,) int8, optional
+        Which triangles a walk from the eye can reach, and from which side
+        (``_Topology.coverage_modes``): a triangle reached only from the side the eye is not
+        on (by more than the walk's rounding: ``_coverage_kernels._beyond``), such as the back
+        faces of a closed surface seen from outside, or from no side, is left out.  None: every
+        triangle counts.
 
     Returns
     -------
@@ -439,7 +476,10 @@ def camera_coverage(points, faces, camera, precision="float64"):
     tan_y = float(np.tan(np.radians(camera.fov_deg) / 2.0))
     tan_x = tan_y * w / h
     basis = np.ascontiguousarray(np.stack(camera.basis))
-    if _ck._coverage(P, F, eye, basis, tan_x, tan_y, w, h,
+    M = _NO_COVERAGE_MODES if modes is None else np.ascontiguousarray(modes, np.int8)
+    if len(M) not in (0, len(F)):
+        raise ValueError(f"modes has {len(M)} entries for {len(F)} triangles")
+    if _ck._coverage(P, F, M, eye, basis, tan_x, tan_y, w, h,
                      COVERAGE_SLACK * _UNIT_ROUNDOFF[precision], numba.get_num_threads(), out):
         return None
     return out

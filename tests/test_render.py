@@ -323,9 +323,11 @@ def test_coverage_cull_on_a_degenerate_lattice():
     culled = 0
     # odd image sizes: the central pixel's ray is a lattice line; with tan(fov / 2) = 1/2 other
     # pixel rays pass through lattice vertices too
+    # (the fourth eye lies in the plane of the box's faces x = 5, which it sees edge-on)
     for eye, target, fov in (([1.0, 1.0, 1.0], [6.0, 6.0, 6.0], 50),
                              ([6.0, 6.0, 1.0], [6.0, 6.0, 7.0], 53.13010235415598),
-                             ([1.5, 2.0, 1.0], [6.0, 6.0, 6.5], 50)):
+                             ([1.5, 2.0, 1.0], [6.0, 6.0, 6.5], 50),
+                             ([5.0, 6.0, 1.0], [5.0, 6.0, 7.0], 53.13010235415598)):
         cam = Camera(eye, target, fov_deg=fov, width=63, height=63)
         for precision in ("float64", "float32"):
             full = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), precision=precision,
@@ -369,6 +371,46 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     got = render(mesh, cam, shadows=False, precision="float32")
     _same_render_culled(got, f32)
     assert got.counters["coverage_culled"] > 0
+
+
+def test_coverage_modes_follow_the_eye_component(scene):
+    """The surfaces' triangles (outward-oriented, as trimesh makes them) seen from outside are
+    reached from outside only (mode -1: their normal points towards the outside); from inside the
+    ball the ball's triangles are reached from inside (+1) and the floor's not at all (2)."""
+    from deformtet import trace as tr
+
+    topo = tr._topology(scene)
+    pts = topo.points(scene, "float64")
+    n_floor = 12
+    for eye, want_floor, want_ball in (([0.0, 0.9, 1.7], -1, -1), ([0.05, -0.15, 0.1], 2, 1)):
+        _, eye_l = tr._start_tets(topo, pts, np.array([eye]))
+        modes = topo.coverage_modes(scene, eye_l[0])
+        assert (modes[:n_floor] == want_floor).all() and (modes[n_floor:] == want_ball).all()
+
+
+def test_beyond_bound():
+    """_beyond skips a triangle exactly when the eye is beyond its plane (on the side of
+    sign * normal) by more than its documented bound."""
+    from deformtet import _coverage_kernels as ck
+
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        P = rng.normal(size=(4, 3))
+        a, b, c = P[:3]
+        n = np.cross(b - a, c - a)
+        L = max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c))
+        slack = 10.0 ** rng.uniform(-12, -4)
+        sign = rng.choice([-1.0, 1.0])
+        for side in (-1.0, 1.0):
+            for f in (0.9, 1.1):
+                q = rng.normal(size=3) * 3.0
+                q -= (q @ n) / (n @ n) * n  # in the plane, then moved off it
+                Q = np.linalg.norm(q)
+                bound = 16 * slack * L * (Q + L) + 16 * 2.0**-52 * L * L * Q
+                q = q + side * sign * f * bound / (n @ n) * n
+                eye = a + q
+                got = ck._beyond(np.vstack([P[:3]]), 0, 1, 2, *eye, sign, slack)
+                assert got == (side > 0 and f > 1.0), (side, f)
 
 
 def test_tiles_covered_matches_numpy():
