@@ -206,10 +206,12 @@ def main(argv=None):
         rc = results[(last, key)][1]
         rw = results[(last, prec)][1]
         walked = rc["steps"] > 0
+        hit_c = rc["face"] >= 0  # (a walked ray that misses takes no early exit on this path)
         same_c = (np.array_equal(rc["face"], rw["face"]) and np.array_equal(rc["t"], rw["t"])
-                  and np.array_equal(rc["steps"][walked], rw["steps"][walked]))
+                  and np.array_equal(rc["steps"][hit_c], rw["steps"][hit_c]))
         print(f"render() {prec} (coverage cull{' + prefixes' if key == 'render64' else ''}): "
-              f"same faces, depths and tets per walked ray as the plain walk: {same_c}; "
+              f"same faces, depths, and tets per ray that hits, as the plain walk: {same_c}; "
+              f"{int((walked & ~hit_c).sum())} walked rays miss; "
               f"{int((~walked).sum())} rays not walked, {int((rw['steps'][~walked]).sum())} "
               f"steps saved ({rw['steps'][~walked].sum() / rw['steps'].sum() * 100:.1f}%)")
     st = r64["status"]
