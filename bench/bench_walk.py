@@ -98,7 +98,10 @@ def main(argv=None):
     def coverage(prec, tiles_of=None):
         """(mask in tile order or None, per-tile flags or None, seconds)."""
         t_c = time.perf_counter()
-        m = trace.camera_coverage(mesh.points, mesh.surface_faces, cam, prec)
+        modes = (topo.coverage_modes(mesh, start_l[0])  # as render() does
+                 if trace._eye_clear_of_its_tet(topo, pts["float64"], start_l[0], cam.eye, prec)
+                 else None)
+        m = trace._camera_coverage(mesh.points, mesh.surface_faces, cam, prec, modes)
         act = None
         if m is not None and tiles_of is not None:
             act = trace.tiles_covered(m, args.size, args.size, tiles_of)
@@ -211,12 +214,13 @@ def main(argv=None):
         rc = results[(last, key)][1]
         rw = results[(last, prec)][1]
         walked = rc["steps"] > 0
-        hit_c = rc["face"] >= 0  # (a walked ray that misses takes no early exit on this path)
+        hit_c = rc["face"] >= 0
         same_c = (np.array_equal(rc["face"], rw["face"]) and np.array_equal(rc["t"], rw["t"])
-                  and np.array_equal(rc["steps"][hit_c], rw["steps"][hit_c]))
+                  and np.array_equal(rc["steps"][walked], rw["steps"][walked])
+                  and np.array_equal(rc["status"][walked], rw["status"][walked]))
         print(f"render() {prec} (coverage cull{' + prefixes' if key == 'render64' else ''}): "
-              f"same faces, depths, and tets per ray that hits, as the plain walk: {same_c}; "
-              f"{int((walked & ~hit_c).sum())} walked rays miss; "
+              f"same faces, depths, and tets and status per walked ray, as the plain walk: "
+              f"{same_c}; {int((walked & ~hit_c).sum())} walked rays miss; "
               f"{int((~walked).sum())} rays not walked, {int((rw['steps'][~walked]).sum())} "
               f"steps saved ({rw['steps'][~walked].sum() / rw['steps'].sum() * 100:.1f}%)")
     st = r64["status"]

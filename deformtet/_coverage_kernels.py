@@ -28,6 +28,8 @@ from numba import prange
 NEAR_PLANE_REL = 2.0**-20
 #: Margin, in pixels, beyond the rounding terms of ``_coverage``.
 PIXEL_MARGIN = 1e-6
+#: Pixel coordinates or margins above this mark the whole image (``_coverage_chunk``).
+_FINITE_MAX = 2.0**100
 #: Projected coordinates beyond this many pixels are not edge-tested (their rounding would
 #: approach the margin); the box is marked instead.
 EDGE_TEST_MAX = 2.0**20
@@ -74,13 +76,19 @@ def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
     ``trace.COVERAGE_SLACK``).  A point moved by delta at depth z >= zmin moves its
     tangent-plane position (x / z, y / z) by at most delta (1 + tx + ty) / zmin when it
     projects into the view (|x / z| <= tx, |y / z| <= ty).  Pixel directions are rounded (and
-    the camera basis is orthonormal) to a few units of 2^-52, and the pixel coordinates c of the
-    vertices computed here to a few units of 2^-52 |c|.  The margin, in pixels, is therefore
-    ``PIXEL_MARGIN + 16 * 2^-52 max|c| + w / (2 tx) (1 + tx + ty) (64 * 2^-52 + slack / zmin)``,
+    the camera basis is orthonormal) to a few units of 2^-52, which moves a pixel's tangent
+    position by a few units of 2^-52 (1 + tx + ty)^2.  The pixel coordinates c of the vertices
+    computed here are accurate to a few units of 2^-52 |c| for vertices in the view; for a
+    vertex far outside it the error is about 2^-52 |x / z| sc, but radial (along the ray from
+    the image centre through the vertex), so the triangle's edges move by no more near the
+    image.  The margin, in pixels, is therefore
+    ``PIXEL_MARGIN + 16 * 2^-52 max|c| + w / (2 tx) ((1 + tx + ty)^2 64 * 2^-52 + (1 + tx + ty)
+    slack / zmin)``,
     and a pixel is marked when its centre lies within the margin of the projected triangle (its
     box, then the three edge lines, each edge's function scaled by its length): every point
-    within that distance of the triangle passes all three tests.  A triangle wholly behind the
-    eye's plane by more than the slack cannot be reached by the walk, which moves forward.
+    within that distance of the triangle passes all three tests; coordinates or margins beyond
+    2^100 pixels mark the whole image.  A triangle wholly behind the eye's plane by more than
+    ``2^-20 qmax + slack`` cannot be reached by the walk, which moves forward.
     """
     sc = w / (2.0 * tx)  # pixels per tangent-plane unit (the same vertically: tx / ty = w / h)
     # (so pixel coordinates are (x / z) sc + w / 2 and h / 2 - (y / z) sc)
@@ -121,14 +129,26 @@ def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
         rmax = max(r0, r1, r2)
         big = max(abs(cmin), abs(cmax), abs(rmin), abs(rmax))
         m = (PIXEL_MARGIN + 16.0 * _EPS * big
-             + sc * angle * (64.0 * _EPS + slack * max(iz0, iz1, iz2)))
-        j0 = max(0.0, math.ceil(cmin - m - 0.5))
-        j1 = min(w - 1.0, math.floor(cmax + m - 0.5))
-        i0 = max(0.0, math.ceil(rmin - m - 0.5))
-        i1 = min(h - 1.0, math.floor(rmax + m - 0.5))
-        if j0 > j1 or i0 > i1:
-            continue
-        ja, jb, ia, ib = int(j0), int(j1), int(i0), int(i1)
+             + sc * (angle * angle * 64.0 * _EPS + angle * slack * max(iz0, iz1, iz2)))
+        if not (big < _FINITE_MAX and m < _FINITE_MAX):
+            # coordinates beyond float range (a telephoto camera, a vertex near the eye's
+            # plane): its projection is not computed well enough to bound; mark every pixel
+            ja, jb, ia, ib = 0, w - 1, 0, h - 1
+            big = _FINITE_MAX
+        else:
+            # the box in floating point, clamped to the image before any integer conversion
+            j0 = np.ceil(max(cmin - m - 0.5, -1.0))
+            j1 = np.floor(min(cmax + m - 0.5, float(w)))
+            i0 = np.ceil(max(rmin - m - 0.5, -1.0))
+            i1 = np.floor(min(rmax + m - 0.5, float(h)))
+            j0 = max(j0, 0.0)
+            j1 = min(j1, w - 1.0)
+            i0 = max(i0, 0.0)
+            i1 = min(i1, h - 1.0)
+            if j0 > j1 or i0 > i1:
+                continue
+            ja, jb, ia, ib = int(j0), int(j1), int(i0), int(i1)
+            big = max(big, m)
         area = (c1 - c0) * (r2 - r0) - (r1 - r0) * (c2 - c0)
         e01 = math.sqrt((c1 - c0) ** 2 + (r1 - r0) ** 2)
         e12 = math.sqrt((c2 - c1) ** 2 + (r2 - r1) ** 2)

@@ -850,10 +850,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             searched += 1
             t, f = _start_search(R2, NB, pts2, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz,
                                  exact32)
-        # a ray the coverage cull keeps is within its margin of a triangle's projection: it
-        # hits (a miss there is a tie within that margin), and a ray that hits never passes
-        # beyond the constrained faces' k-DOP first, so the early exit is left off for it
-        rmask = np.uint32(0) if use_cv else _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+        rmask = _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2])
         if entered:
             # the carried face: ef as the face the tet across it leaves through, (a, c, b)
             ut = np.uint64(t0)
@@ -949,8 +946,7 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     (its tile is then computed from PG).  A prefixed ray whose own signs do not confirm its
     tile's start (not expected) starts at start[i] instead.  CV (n,) uint8: 0 for a ray that no
     constrained triangle can be hit by (the camera coverage cull, ``trace.camera_coverage``): it
-    ends as a miss after 0 steps; or an empty array for no such cull.  With CV the rays it keeps
-    take no early exit (they hit; one that misses walks to the domain boundary).
+    ends as a miss after 0 steps; or an empty array for no such cull.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become

@@ -404,8 +404,13 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         active = None
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
-            cmask = _trace.camera_coverage(mesh.points, mesh.surface_faces, camera, used,
-                                           modes=topo.coverage_modes(mesh, eye_l[0]))
+            # the triangles a walk from the eye cannot reach first are left out, when no walk
+            # can start outside the eye's tet (an eye clear of its tet's faces)
+            modes = (topo.coverage_modes(mesh, eye_l[0])
+                     if _trace._eye_clear_of_its_tet(topo, pts64, eye_l[0], camera.eye, used)
+                     else None)
+            cmask = _trace._camera_coverage(mesh.points, mesh.surface_faces, camera, used,
+                                            modes)
             if cmask is not None:
                 cov = cmask[order]  # in the rays' (tile) order
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))

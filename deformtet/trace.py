@@ -428,7 +428,28 @@ def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, til
 #: roundoff (2^-53 or 2^-24) times the scene's largest coordinate, a 3D distance above every
 #: rounding of the walk's vertices, origin and projections.
 COVERAGE_SLACK = 128.0
+#: At most this many threads share the coverage cull's triangles (each marks its own copy of
+#: the image, which are then ORed: the scratch grows with the chunks).
+COVERAGE_CHUNKS = 4
 _UNIT_ROUNDOFF = {"float64": 2.0**-53, "float32": 2.0**-24}
+
+
+def _eye_clear_of_its_tet(topo, pts64, eye_tet, eye, precision) -> bool:
+    """Whether the eye lies inside its tet (layout id) farther from every face than 16 times the
+    coverage slack: then every camera ray starts in that tet without a start search and no
+    origin-on-surface continuation happens, so every walk reaches its first constrained face
+    from a tet of the eye's component, which the coverage modes assume."""
+    v = np.asarray(pts64, dtype=np.float64)[topo.rec[eye_tet, :4].astype(np.int64)]
+    e = np.asarray(eye, dtype=np.float64)
+    tol = 16.0 * COVERAGE_SLACK * _UNIT_ROUNDOFF[precision] * 2.0 * max(
+        float(np.abs(v).max()), float(np.abs(e).max()))
+    for k in range(4):
+        a, b, c = v[_k._FVA[k]]
+        n = np.cross(b - a, c - a)  # outward
+        nn = float(np.linalg.norm(n))
+        if not nn > 0.0 or -float(n @ (e - a)) / nn <= tol:
+            return False
+    return True
 
 
 def camera_coverage(points, faces, camera, precision="float64", modes=None):
@@ -459,10 +480,25 @@ def camera_coverage(points, faces, camera, precision="float64", modes=None):
     (height * width,) uint8 or None
         1 for the pixels (row-major) whose rays may hit a triangle; None when a triangle reaches
         the eye's plane (its projection is unbounded), so that every ray must be walked.
+    Raises
+    ------
+    ValueError
+        Points not finite or not of shape (m, 3), faces not (k, 3) indices into them, or
+        ``modes`` not one per face.
     """
-    from . import _coverage_kernels as _ck
+    from ._raytri import as_mesh
 
     precision = _check_precision(precision)
+    P, F = as_mesh(points, faces)
+    if modes is not None and len(modes) != len(F):
+        raise ValueError(f"modes has {len(modes)} entries for {len(F)} triangles")
+    return _camera_coverage(P, F, camera, precision, modes)
+
+
+def _camera_coverage(points, faces, camera, precision, modes=None):
+    """``camera_coverage`` without its input checks (render's frames are valid)."""
+    from . import _coverage_kernels as _ck
+
     P = np.ascontiguousarray(points, dtype=np.float64)
     F = np.asarray(faces)
     if F.dtype not in (np.int32, np.int64):
@@ -477,10 +513,9 @@ def camera_coverage(points, faces, camera, precision="float64", modes=None):
     tan_x = tan_y * w / h
     basis = np.ascontiguousarray(np.stack(camera.basis))
     M = _NO_COVERAGE_MODES if modes is None else np.ascontiguousarray(modes, np.int8)
-    if len(M) not in (0, len(F)):
-        raise ValueError(f"modes has {len(M)} entries for {len(F)} triangles")
     if _ck._coverage(P, F, M, eye, basis, tan_x, tan_y, w, h,
-                     COVERAGE_SLACK * _UNIT_ROUNDOFF[precision], numba.get_num_threads(), out):
+                     COVERAGE_SLACK * _UNIT_ROUNDOFF[precision],
+                     max(1, min(numba.get_num_threads(), COVERAGE_CHUNKS)), out):
         return None
     return out
 

@@ -283,16 +283,16 @@ def test_tile_prefixes_on_a_degenerate_lattice():
 
 def _same_render_culled(got, full):
     """got culls rays that full walks: the same image, faces, depths and shadows; the same
-    steps wherever got walked to a hit, and only misses where it did not walk (a ray it keeps
-    but that misses takes no early exit, so only its count of tets may differ)."""
+    steps wherever got walked, and only misses where it did not; the same counts of step-cap
+    hits, lost rays and float32 retries among the rays it walked."""
     for key in ("face", "depth", "image"):
         np.testing.assert_array_equal(getattr(got, key), getattr(full, key), err_msg=key)
     np.testing.assert_array_equal(got.shadowed, full.shadowed)
     walked = got.steps > 0
-    hit = got.face >= 0
-    np.testing.assert_array_equal(got.steps[hit], full.steps[hit])
-    assert (got.steps[walked & ~hit] >= full.steps[walked & ~hit]).all()
+    np.testing.assert_array_equal(got.steps[walked], full.steps[walked])
     assert (full.face[~walked] < 0).all()
+    assert got.lost == full.lost and got.step_cap_hits <= full.step_cap_hits
+    assert got.counters["float32_retried"] <= full.counters["float32_retried"]
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
@@ -411,6 +411,56 @@ def test_beyond_bound():
                 eye = a + q
                 got = ck._beyond(np.vstack([P[:3]]), 0, 1, 2, *eye, sign, slack)
                 assert got == (side > 0 and f > 1.0), (side, f)
+
+
+def test_coverage_cull_with_a_telephoto_camera():
+    """A triangle whose vertex projects beyond 2^63 pixels (fov 1e-11 degrees, a vertex near
+    the eye's plane) still covers the image: the cull must keep its rays (its pixel box is
+    clamped before any integer conversion)."""
+    pts = np.array([[-1e-12, -1e-12, -1.0], [-1e-12, 1e-12, -1.0], [1.0, 0.0, -4e-6],
+                    [-2.0, 0.0, 2.0], [3.0, 0.0, -3.0]])
+    mesh = TetMesh.from_tets(pts, np.array([[0, 1, 2, 3], [0, 1, 2, 4]]), np.array([0, 1]))
+    cam = Camera([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], fov_deg=1e-11, width=8, height=8)
+    assert cam.project(pts[2:3])[0, 1] > 2.0**63
+    full = render(mesh, cam, shadows=False, coverage=False)
+    got = render(mesh, cam, shadows=False)
+    assert (full.face >= 0).sum() > 0
+    _same_render_culled(got, full)
+
+
+def test_camera_coverage_rejects_bad_input():
+    from deformtet.trace import camera_coverage
+
+    cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=8, height=8)
+    tri = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 0.0]])
+    for pts, faces, modes, msg in ((np.array([[np.nan, 0, 0], [1, 0, 0], [0, 1, 0]]),
+                                    [[0, 1, 2]], None, "NaN"),
+                                   (tri, [[0, 1, 3]], None, "outside"),
+                                   (tri, [[0, 1]], None, "shape"),
+                                   (tri[:, :2], [[0, 1, 2]], None, "shape"),
+                                   (tri, [[0, 1, 2]], np.zeros(2, np.int8), "modes")):
+        with pytest.raises(ValueError, match=msg):
+            camera_coverage(pts, np.array(faces), cam, modes=modes)
+
+
+def test_coverage_modes_only_for_an_eye_clear_of_its_tet(scene):
+    """The coverage modes assume every walk starts in the eye's tet: render uses them only
+    for an eye clear of its tet's faces (not for an eye on a lattice vertex)."""
+    from deformtet import trace as tr
+    from deformtet.study.extremes import kuhn_lattice
+
+    topo = tr._topology(scene)
+    pts = topo.points(scene, "float64")
+    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
+    assert tr._eye_clear_of_its_tet(topo, pts, eye_l[0], CAM.eye, "float64")
+    lp, lt = kuhn_lattice(4)
+    lattice = TetMesh.from_tets(lp, lt, np.zeros(len(lt), int))
+    ltopo = tr._topology(lattice)
+    lpts = ltopo.points(lattice, "float64")
+    for eye in ([1.0, 1.0, 1.0], [1.5, 1.5, 1.0], [1.25, 1.5, 1.75]):
+        _, le = tr._start_tets(ltopo, lpts, np.array([eye]))
+        clear = tr._eye_clear_of_its_tet(ltopo, lpts, le[0], np.array(eye), "float64")
+        assert clear == (eye == [1.25, 1.5, 1.75]), eye
 
 
 def test_tiles_covered_matches_numpy():
