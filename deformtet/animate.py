@@ -195,7 +195,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
                    total=len(times))
         iterator = bar
     # warm up the kernels (numba compilation is excluded from the timings)
-    _warm_up(cur, scene, times[0], precision, baselines, have_embree)
+    _warm_up(cur, scene, times, precision, baselines, have_embree)
     for i in iterator:
         if stop_after is not None and len(rendered) >= stop_after:
             break
@@ -291,16 +291,33 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     return AnimationResult(out, report, rendered)
 
 
-def _warm_up(mesh, scene, t, precision, baselines, have_embree):
-    from .render import render
+def _warm_up(mesh, scene, times, precision, baselines, have_embree):
+    """Compile every kernel a frame uses before any is timed: a render at the frames' size (the
+    walk's kernels are specialised on it: camera rays are traced in the eye's frame only when
+    there are enough of them, ``trace.EYE_FRAME_RAYS_PER_POINT``), the validation, one short
+    advection of a copy of the points, and the kd-tree's and Embree's builds and renders."""
+    import fields
 
+    from .render import render
+    from .validate import validate
+
+    t = float(times[0])
+    render(mesh, scene.camera_at(t), light=scene.light_at(t), precision=precision)
+    validate(mesh)
+    if scene.field is not None and len(times) > 1:
+        dt = 1e-6 * (float(times[1]) - t)
+        fields.advect(scene.field, np.array(mesh.points, copy=True), t, t + dt, return_info=True)
     cam = scene.camera_at(t, 8, 8)
-    render(mesh, cam, light=scene.light_at(t), precision=precision)
     if baselines:
         from .kdtree import KdTree
 
         kd = KdTree.build(mesh.points, mesh.surface_faces)
         render(mesh, cam, light=scene.light_at(t), accelerator=kd)
+        if have_embree:
+            from .embree import EmbreeScene
+
+            render(mesh, cam, light=scene.light_at(t),
+                   accelerator=EmbreeScene(mesh.points, mesh.surface_faces))
 
 
 def _rebuild_fn(scene):
