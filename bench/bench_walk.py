@@ -98,10 +98,7 @@ def main(argv=None):
     def coverage(prec, tiles_of=None):
         """(mask in tile order or None, per-tile flags or None, seconds)."""
         t_c = time.perf_counter()
-        modes = (topo.coverage_modes(mesh, start_l[0])  # as render() does
-                 if trace._eye_clear_of_its_tet(topo, pts["float64"], start_l[0], cam.eye, prec)
-                 else None)
-        m = trace._camera_coverage(mesh.points, mesh.surface_faces, cam, prec, modes)
+        m = trace._frame_coverage(topo, mesh, pts["float64"], start_l[0], cam, prec)  # render's
         act = None
         if m is not None and tiles_of is not None:
             act = trace.tiles_covered(m, args.size, args.size, tiles_of)

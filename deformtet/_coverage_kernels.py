@@ -22,6 +22,8 @@ import numba as nb
 import numpy as np
 from numba import prange
 
+from ._walk_kernels import _FVA  # the local faces' vertices, outward order
+
 #: A triangle with a vertex within this fraction of its largest eye distance of the eye's plane
 #: (or behind it, while another vertex is in front) projects to an unbounded region: the frame is
 #: then traced without the cull.
@@ -255,9 +257,6 @@ def _tiles_covered(mask, h, w, tile, out):
                     break
 
 
-_FV = np.array(((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)), dtype=np.int64)  # outward order
-
-
 @nb.njit(cache=True, error_model="numpy")
 def _components(R2, comp):
     """comp[t]: the connected component of tet t across unconstrained faces (R2: the walk's
@@ -303,8 +302,8 @@ def _face_sides(R2, SF, side_tet, side_sign):
             q = -2 - code
             s = 0 if side_tet[q, 0] < 0 else 1
             side_tet[q, s] = t
-            a = R2[t, _FV[f, 0]]
-            b = R2[t, _FV[f, 1]]
+            a = R2[t, _FVA[f, 0]]
+            b = R2[t, _FVA[f, 1]]
             same = ((a == SF[q, 0] and b == SF[q, 1]) or (a == SF[q, 1] and b == SF[q, 2])
                     or (a == SF[q, 2] and b == SF[q, 0]))
             side_sign[q, s] = 1 if same else -1

@@ -349,9 +349,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         a constrained triangle (:func:`deformtet.trace.camera_coverage`, once per frame); the
         others cannot hit anything and are misses with 0 tets visited
         (``counters["coverage_culled"]``); the k-DOP ray cull, which it subsumes, is then not
-        run.  The margin exceeds every rounding of the walk, so
-        the results are the same; False walks every ray (for measurements and tests).  No ray
-        is culled when a triangle reaches the eye's plane.
+        run.  The margin exceeds every rounding of the walk, so the results are the same; False
+        walks every ray (for measurements and tests).  No ray is culled when a triangle reaches
+        the eye's plane.
 
     Returns
     -------
@@ -404,13 +404,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         active = None
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
-            # the triangles a walk from the eye cannot reach first are left out, when no walk
-            # can start outside the eye's tet (an eye clear of its tet's faces)
-            modes = (topo.coverage_modes(mesh, eye_l[0])
-                     if _trace._eye_clear_of_its_tet(topo, pts64, eye_l[0], camera.eye, used)
-                     else None)
-            cmask = _trace._camera_coverage(mesh.points, mesh.surface_faces, camera, used,
-                                            modes)
+            cmask = _trace._frame_coverage(topo, mesh, pts64, eye_l[0], camera, used)
             if cmask is not None:
                 cov = cmask[order]  # in the rays' (tile) order
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))

@@ -140,6 +140,8 @@ class _Topology:
         sf = np.asarray(mesh.surface_faces, dtype=np.int64).reshape(-1)
         #: layout ids of the constrained faces' vertices (their box bounds every hit)
         self.surf_verts = np.ascontiguousarray(v_o2n[np.unique(sf)], dtype=np.int64)
+        self._sides = None  # coverage_modes: (components, side tets, side signs), built lazily
+        self._modes = (-1, None)  # (eye component, its modes)
 
     def coverage_modes(self, mesh, eye_tet: int) -> np.ndarray:
         """(k,) int8 per constrained triangle, for the coverage cull of an eye in layout tet
@@ -151,7 +153,7 @@ class _Topology:
         component."""
         from . import _coverage_kernels as _ck
 
-        if getattr(self, "_sides", None) is None:
+        if self._sides is None:
             comp = np.empty(self.n_tets, np.int64)
             _ck._components(self.rec, comp)
             sf = np.ascontiguousarray(
@@ -160,7 +162,6 @@ class _Topology:
             side_sign = np.empty((len(sf), 2), np.int8)
             _ck._face_sides(self.rec, sf, side_tet, side_sign)
             self._sides = (comp, side_tet, side_sign)
-            self._modes = (-1, None)
         comp, side_tet, side_sign = self._sides
         c = int(comp[eye_tet])
         if self._modes[0] != c:
@@ -480,6 +481,7 @@ def camera_coverage(points, faces, camera, precision="float64", modes=None):
     (height * width,) uint8 or None
         1 for the pixels (row-major) whose rays may hit a triangle; None when a triangle reaches
         the eye's plane (its projection is unbounded), so that every ray must be walked.
+
     Raises
     ------
     ValueError
@@ -520,6 +522,15 @@ def _camera_coverage(points, faces, camera, precision, modes=None):
     return out
 
 
+def _frame_coverage(topo, mesh, pts64, eye_tet, camera, precision):
+    """``render``'s coverage mask of a frame (or None): the triangles a walk from the eye cannot
+    reach first are left out when no walk can start outside the eye's tet (an eye clear of its
+    tet's faces, ``_eye_clear_of_its_tet``)."""
+    modes = (topo.coverage_modes(mesh, eye_tet)
+             if _eye_clear_of_its_tet(topo, pts64, eye_tet, camera.eye, precision) else None)
+    return _camera_coverage(mesh.points, mesh.surface_faces, camera, precision, modes)
+
+
 def tiles_covered(mask, height, width, tile):
     """(nt,) uint8: 1 for the image tiles (``tile`` x ``tile`` pixels, row by row) holding a
     pixel of ``mask`` ((height * width,) uint8, row-major; ``camera_coverage``)."""
@@ -539,7 +550,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
     no k-DOP cull; prefix: None, or the tiles' shared walk prefixes (``tile_prefixes``; the rays
-    must be the pixels they were computed for: in pixel order, or mapped by its ``pixels``);
+    must be the pixels they were computed for: in pixel order, or given their tiles);
     coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
     in the rays' order)."""
     n = len(dirs)
