@@ -15,10 +15,11 @@ product ``d . ((a - o) x (b - o))`` in the sheared frame):
 - it is the same number for the two tets of a face and for all tets around an edge: the
   floating-point stage is exactly antisymmetric (``fl(X_a Y_b) = fl(Y_b X_a)`` and
   ``fl(u - v) = -fl(v - u)``), so it equals the evaluation with the lower global vertex index
-  first, negated otherwise, which the exact stages below use explicitly;
+  first, negated otherwise; so are the exact stage and the perturbation below (only an edge
+  that projects to one point uses the canonical order explicitly);
 - its sign is exact for the projected (floating-point) positions: a floating-point filter
-  certifies almost every sign; the rest are decided with error-free products (Dekker / Shewchuk
-  expansions) -- for the float32 path the projected coordinates are float32, so the float64
+  certifies almost every sign; the rest are decided exactly by Kahan's 2x2 determinant with
+  fused multiply-adds (three FMAs, inlined) -- for the float32 path the projected coordinates are float32, so the float64
   products are exact and no filter is needed;
 - an exactly zero sign (a ray through a vertex or along an edge) is broken by one symbolic
   perturbation of the ray, moving its 2D position to ``(eps, eps^2)``: the sign becomes the sign of
@@ -46,7 +47,6 @@ from .predicates import _orient_filter_one
 #: ``ERR_SIDE * (|fl(a*b)| + |fl(c*d)|)`` of the computed one (two product roundings of at most
 #: 2^-53 relative each; the factor 3 leaves room for the rounding of the bound itself).
 ERR_SIDE = 3.0 * 2.0**-53
-_SPLITTER = 134217729.0  # 2^27 + 1: Veltkamp splitting for error-free products
 
 # local vertices of the face opposite each local vertex, outward order (TetMesh.FACE_VERTS)
 _FVA = np.array(((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)), dtype=np.int64)
@@ -139,24 +139,6 @@ def _world_eye_jit(origins):
 
 # ----------------------------------------------------------------------------- exact 2D sign
 @nb.njit(**_JIT)
-def _two_prod(a, b):
-    """x + y = a * b exactly (Dekker; Shewchuk's Two_Product)."""
-    x = a * b
-    c = _SPLITTER * a
-    abig = c - a
-    ahi = c - abig
-    alo = a - ahi
-    c = _SPLITTER * b
-    bbig = c - b
-    bhi = c - bbig
-    blo = b - bhi
-    err1 = x - ahi * bhi
-    err2 = err1 - alo * bhi
-    err3 = err2 - ahi * blo
-    return x, alo * blo - err3
-
-
-@nb.njit(**_JIT)
 def _two_sum(a, b):
     x = a + b
     bv = x - a
@@ -164,59 +146,20 @@ def _two_sum(a, b):
     return x, (a - av) + (b - bv)
 
 
-@nb.njit(**_JIT)
-def _two_diff(a, b):
-    x = a - b
-    bv = a - x
-    av = x + bv
-    return x, (a - av) + (bv - b)
-
-
-@nb.njit(**_JIT)
+@nb.njit(inline="always", **_JIT)
 def _exact_sign2(ax, ay, bx, by):
-    """Exact sign of ax*by - ay*bx for float64 inputs, from a four-term expansion."""
-    p1, e1 = _two_prod(ax, by)
-    p2, e2 = _two_prod(ay, bx)
-    # Shewchuk's Two_Two_Diff: (p1 + e1) - (p2 + e2) = x3 + x2 + x1 + x0, nonoverlapping
-    i, x0 = _two_diff(e1, e2)
-    j, z0 = _two_sum(p1, i)
-    i, x1 = _two_diff(z0, p2)
-    x3, x2 = _two_sum(j, i)
-    for v in (x3, x2, x1, x0):
-        if v > 0.0:
-            return 1
-        if v < 0.0:
-            return -1
-    return 0
-
-
-@nb.njit(**_JIT)
-def _slow_sign(ux, uy, vx, vy, exact32):
-    """Sign of E(u, v) when the filter is undecided: exact, then the symbolic perturbation.
-
-    The ray is moved to (eps, eps^2) in the projection plane:
-    E_eps(u, v) = E(u, v) + eps (u_y - v_y) - eps^2 (u_x - v_x).
-    """
-    s = 0
-    if not exact32:
-        s = _exact_sign2(ux, uy, vx, vy)
-    if s != 0:
-        return s
-    if uy != vy:
-        return 1 if uy > vy else -1
-    if vx != ux:
-        return 1 if vx > ux else -1
-    return 1  # the edge projects to one point: no face containing it can be pierced
-
-
-@nb.njit(**_JIT)
-def _side_slow(ia, ax, ay, ib, bx, by, exact32):
-    """``_side`` when the filter is undecided: ``_slow_sign`` in canonical order (the lower global
-    vertex id first, the sign flipped otherwise), so every tet around the edge gets the same
-    answer."""
-    if ia > ib:
-        return -_slow_sign(bx, by, ax, ay, exact32)
-    return _slow_sign(ax, ay, bx, by, exact32)
+    """Exact sign (-1, 0 or +1) of ax*by - ay*bx for float64 inputs, by Kahan's algorithm with
+    fused multiply-adds: with w = fl(ay bx), e = fma(ay, bx, -w) = ay bx - w exactly, and
+    x = fl(fma(ax, by, -w) - e), the relative error of x is at most 2^-52 (Jeannerod, Louvet and
+    Muller, "Further analysis of Kahan's algorithm for the accurate computation of 2x2
+    determinants", Math. Comp. 2013), so x has the exact sign, and x = 0 exactly when the
+    determinant is 0.  Three FMAs and no branch: inlined into the walk, it adds no call to the
+    loop (a call there makes LLVM spill the carried face's registers on the fast path).  Assumes
+    no underflow (products above 2^-1022 / 2^-53), far below scene units."""
+    w = ay * bx
+    e = _fma(ay, bx, -w)
+    x = _fma(ax, by, -w) - e
+    return 1 if x > 0.0 else (-1 if x < 0.0 else 0)
 
 
 @nb.njit(inline="always", **_JIT)
@@ -228,21 +171,33 @@ def _side(ia, ax, ay, ib, bx, by, exact32):
     products being exact).  Swapping a and b swaps p1 and p2 exactly, so this stage needs no
     canonical order.  The sign is taken from ``p1 > p2`` rather than from the difference: the
     branch on it (the walk's unpredictable one) then waits for the two products only, while the
-    filter's own branch, almost always taken, waits for the bound.  Inlined at numba's level
-    (``inline="always"``): LLVM does not inline it into the walk's loop by itself, as it has many
-    callers, and a call there costs about a quarter of the trace time.  (The exact stage stays
-    a call.  LLVM then saves eight registers to the stack on every step, before the filter's
-    branch; inlining that stage too changed the trace time by 0-3 %, within the noise, and
-    doubled the kernels' compile time.)
+    filter's own branch, almost always taken, waits for the bound.  Otherwise the exact sign
+    (``_exact_sign2``, antisymmetric too), and for an exact zero the symbolic perturbation of
+    the ray to (eps, eps^2) in the projection plane,
+    E_eps(a, b) = E(a, b) + eps (a_y - b_y) - eps^2 (a_x - b_x): the sign of a_y - b_y, then of
+    b_x - a_x, both antisymmetric as computed.  Only an edge that projects to one point needs
+    the canonical order (+1 with the lower global vertex id first, -1 otherwise); no face
+    containing it can be pierced, so the choice never matters.  Inlined at numba's level
+    (``inline="always"``), the exact stage included: LLVM does not inline it into the walk's
+    loop by itself, as it has many callers, and any call in the loop costs the fast path
+    spills.
     """
     p1 = ax * by
     p2 = ay * bx
     if exact32:
         if p1 != p2:
             return 1 if p1 > p2 else -1
-    elif abs(p1 - p2) > ERR_SIDE * (abs(p1) + abs(p2)):
-        return 1 if p1 > p2 else -1
-    return _side_slow(ia, ax, ay, ib, bx, by, exact32)
+    else:
+        if abs(p1 - p2) > ERR_SIDE * (abs(p1) + abs(p2)):
+            return 1 if p1 > p2 else -1
+        s = _exact_sign2(ax, ay, bx, by)
+        if s != 0:
+            return s
+    if ay != by:
+        return 1 if ay > by else -1
+    if bx != ax:
+        return 1 if bx > ax else -1
+    return 1 if ia < ib else -1
 
 
 @nb.njit(**_JIT)

@@ -164,16 +164,62 @@ def test_projection_is_fused_and_deterministic():
     assert differ > 100  # the unfused formula would fail this test
 
 
+def _fraction_sign(ax, ay, bx, by):
+    exact = Fraction(ax) * Fraction(by) - Fraction(ay) * Fraction(bx)
+    return (exact > 0) - (exact < 0)
+
+
+def _near_singular_cases(n, seed):
+    """(ax, ay, bx, by) with ax*by within a few ulps of ay*bx (or equal): the filter cannot
+    decide them, the exact stage must."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        ax, ay = rng.normal(size=2) * 10.0 ** rng.integers(-8, 9, 2)
+        lam = rng.normal() * 10.0 ** rng.integers(-4, 5)
+        bx, by = ax * lam, ay * lam  # collinear up to the rounding of the two products
+        k = rng.integers(-3, 4)
+        by = np.nextafter(by, np.inf) if k > 0 else (np.nextafter(by, -np.inf) if k < 0 else by)
+        out.append((ax, ay, bx, by))
+    # exactly collinear integers and powers of two, where the determinant is exactly zero
+    out += [(3.0, 5.0, 6.0, 10.0), (2.0**-40, 2.0**40, 1.0, 2.0**80), (0.0, 1.0, 0.0, 7.0)]
+    return out
+
+
 def test_exact_sign_resolves_cancellation():
     # ax*by and ay*bx agree to the last bit in floating point but differ exactly
     a = 1.0 + 2.0**-30
     b = 1.0 - 2.0**-30
     c = 1.0 + 2.0**-29
     cases = [(a, 1.0, 1.0, b), (c, a, b, 1.0), (a, b, a, b), (1e-200, 1e-200, 3.0, 3.0)]
+    cases += _near_singular_cases(3000, 11)
+    signs = []
     for ax, ay, bx, by in cases:
-        exact = Fraction(ax) * Fraction(by) - Fraction(ay) * Fraction(bx)
-        s = K._exact_sign2(ax, ay, bx, by)
-        assert s == (exact > 0) - (exact < 0)
+        want = _fraction_sign(ax, ay, bx, by)
+        assert K._exact_sign2(ax, ay, bx, by) == want, (ax, ay, bx, by)
+        signs.append(want)
+    # the cases span both signs and zero, and the naive difference gets many of them wrong
+    assert {-1, 0, 1} <= set(signs)
+    naive = [np.sign(ax * by - ay * bx) for ax, ay, bx, by in cases]
+    assert sum(int(s != w) for s, w in zip(naive, signs)) > 300
+
+
+def test_side_is_exact_antisymmetric_and_perturbed():
+    """sigma(a, b) in both precisions: the exact sign where it is nonzero, the perturbation
+    (sign of a_y - b_y, then of b_x - a_x) where it is zero, +1 with the lower id first for a
+    point-edge, and sigma(b, a) = -sigma(a, b) always."""
+    cases = _near_singular_cases(2000, 12)
+    cases += [(1.0, 2.0, 1.0, 2.0), (0.0, 0.0, 0.0, 0.0), (2.0, 4.0, 1.0, 2.0), (1.0, 0.0, 3.0, 0.0)]
+    for ax, ay, bx, by in cases:
+        for exact32 in (False, True):
+            if exact32:  # the float32 path sees float32 coordinates
+                ax, ay, bx, by = (float(np.float32(v)) for v in (ax, ay, bx, by))
+            want = _fraction_sign(ax, ay, bx, by)
+            if want == 0:
+                want = (ay > by) - (ay < by) or (bx > ax) - (bx < ax) or 1
+            s = K._side(3, ax, ay, 7, bx, by, exact32)
+            assert s == want, (ax, ay, bx, by, exact32)
+            assert K._side(7, bx, by, 3, ax, ay, exact32) == -s
 
 
 # ----------------------------------------------------------------------------- watertightness
