@@ -149,8 +149,11 @@ def scene(model_scale=None, with_model=True) -> dt.Scene:
     # base overlaps the slab's top face), and fTetWild's envelope, relative to the whole
     # scene's diagonal, would smooth the model away
     surfs = surfaces(scale, with_model)
+    # the blend from full twist to none spans 0.6 to 1.6 model units: with 1.1 to 1.6 the shell
+    # was thinner than the stadium's coarse tets around the model and one of them inverted at
+    # frame 2 of 24; with 0.6 the minimum volume ratio stays 0.44 over the 24 frames
     twist = fields.Twist(axis=(0, 1, 0), center=(0.0, scale, 0.0), radius=1.6 * scale,
-                         inner_radius=1.1 * scale, strength=1.0)
+                         inner_radius=0.6 * scale, strength=1.0)
     return dt.Scene(
         name="teapot_in_stadium" if with_model else "stadium_only",
         surfaces=surfs,

@@ -5,9 +5,11 @@ pixels, overridable):
 
 - ``build``: the scene builds (or loads from the cache), and its domain contains the camera path
   and the geometry swept over all frames;
-- ``frames_valid``: every frame validates exactly (zero inverted and zero degenerate tets);
-- ``walk_matches_kdtree``: every frame's tet walk agrees with a kd-tree rebuilt from the same
-  deformed triangles on >= 99.99% of pixels, with zero lost rays and zero step-cap hits;
+- ``frames_valid``: every frame validates exactly (zero inverted and zero degenerate tets):
+  every frame of the scene's own animation (``scene.frames``, whatever the check's frame count;
+  advecting and validating cost little next to rendering), and the check frames;
+- ``walk_matches_kdtree``: every check frame's tet walk agrees with a kd-tree rebuilt from the
+  same deformed triangles on >= 99.99% of pixels, with zero lost rays and zero step-cap hits;
 - ``reversible`` (scenes with ``reversible_tolerance``): the surface returns to its start at
   ``t1`` within that fraction of the domain diagonal.
 """
@@ -42,6 +44,7 @@ class SceneRun:
     def __init__(self, scene: Scene, frames: int | None = None, size: int | None = None):
         self.scene = scene.reduced(frames=frames or scene.check_frames,
                                    size=size or scene.check_size)
+        self.animation_times = scene.times()  # the frames `python scene.py` renders
         self._done = False
         self.error: Exception | None = None
         self.results: dict[str, CheckResult] = {}
@@ -101,20 +104,31 @@ class SceneRun:
         bad_frame = None
         agree_fail = None
         d_lo, d_hi = lo, hi
-        for i, t in enumerate(times):
-            if i > 0:
-                pts = fields.advect(sc.field, pts, times[i - 1], t)
+        # every frame of the animation is validated, the check frames are also rendered: a
+        # field may invert tets between check frames and undo it by t1
+        anim = np.asarray(self.animation_times, dtype=np.float64)
+        steps = np.unique(np.concatenate([anim, times]))
+        rendered = np.isin(steps, times)
+        for k, t in enumerate(steps):
+            if k > 0:
+                pts = fields.advect(sc.field, pts, steps[k - 1], t)
+            hit = np.flatnonzero(anim == t)
+            where = (f"frame {int(hit[0])} of {len(anim)}" if len(hit)
+                     else f"check time {t:.6g}")
             cur = mesh.with_points(pts)
             rep = validate(cur)
             min_ratio = min(min_ratio, rep.min_volume_ratio)
             min_sj = min(min_sj, rep.min_scaled_jacobian)
             if not rep.ok and bad_frame is None:
-                bad_frame = (i, t, rep)
+                bad_frame = (where, t, rep)
                 break
             sp = pts[surf_idx]
             if (sp <= d_lo).any() or (sp >= d_hi).any():
-                bad_frame = (i, t, "swept geometry leaves the domain")
+                bad_frame = (where, t, "swept geometry leaves the domain")
                 break
+            if not rendered[k]:
+                continue
+            i = int(np.flatnonzero(times == t)[0])
             cam = sc.camera_at(t)
             res = render(cur, cam, light=sc.light_at(t), shadows=False)
             kd = KdTree.build(cur.points, cur.surface_faces)
@@ -126,26 +140,26 @@ class SceneRun:
                 worst_agree = agree
             if (agree < MIN_AGREEMENT or res.lost or res.step_cap_hits) and agree_fail is None:
                 agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
-        nums = {"frames": len(times), "min_volume_ratio": float(min_ratio),
-                "min_scaled_jacobian": float(min_sj)}
+        nums = {"frames_validated": len(steps), "frames_rendered": len(times),
+                "min_volume_ratio": float(min_ratio), "min_scaled_jacobian": float(min_sj)}
         if bad_frame is None:
             self.results["frames_valid"] = CheckResult(name, "frames_valid", True, numbers=nums)
         else:
-            i, t, rep = bad_frame
+            where, t, rep = bad_frame
             if isinstance(rep, str):
-                msg = (f"scene {name!r}, frame {i} (t={t:.4g}): {rep}. Enlarge scene.padding "
+                msg = (f"scene {name!r}, {where} (t={t:.4g}): {rep}. Enlarge scene.padding "
                        "or lower the field strength")
             else:
-                msg = (f"scene {name!r}, frame {i} (t={t:.4g}), field "
+                msg = (f"scene {name!r}, {where} (t={t:.4g}), field "
                        f"{type(sc.field).__name__}: {rep.n_inverted} inverted and "
                        f"{rep.n_degenerate} degenerate tets of {rep.n_tets} "
                        f"(min volume ratio {rep.min_volume_ratio:.3g}). Lower the field strength, "
                        "use more frames (smaller steps), refine the mesh, or set "
                        "policy='rebuild'")
             self.results["frames_valid"] = CheckResult(name, "frames_valid", False, message=msg,
-                                                       numbers={**nums, "first_bad_frame": i,
+                                                       numbers={**nums, "first_bad": where,
                                                                 "t": float(t)})
-            self._fail_rest("frames_valid", f"frame {i} is invalid")
+            self._fail_rest("frames_valid", f"{where} is invalid")
             return
         nums = {"worst_agreement": worst_agree, "lost_rays": lost, "step_cap_hits": cap}
         if agree_fail is None:

@@ -75,3 +75,32 @@ def test_broken_script_is_one_failure_and_others_still_run(pytester):
     out = res.stdout.str()
     assert "broken.py could not be loaded" in out and "no_such_module_anywhere" in out
     res.assert_outcomes(passed=3, skipped=1, failed=1)
+
+
+def test_frames_between_check_frames_are_validated():
+    """A reversible field that inverts tets mid-animation and undoes them by t1: the check renders
+    only t0 and t1 (check_frames=2), yet it must validate every frame the animation renders and
+    name the first invalid one."""
+    import fields
+
+    import deformtet as dt
+    from deformtet.animate import build_scene_mesh
+    from deformtet.check import check_scene
+    from deformtet.validate import validate
+
+    twist = fields.Twist(axis=(0, 1, 0), radius=0.8, strength=5.0)
+    sc = dt.Scene(name="inverts_and_returns", surfaces=["elephant.off"],
+                  field=twist.modulated(fields.TimeReversal(period=1.0)),
+                  camera=((0.4, 0.3, 1.2), (0, 0, 0)), frames=20, build={"backend": "tetgen"},
+                  reversible_tolerance=1e-6, check_frames=2, check_size=16)
+    mesh, _ = build_scene_mesh(sc, progress=False)
+    # at t1 the mesh is valid again: checking the two rendered frames alone would pass
+    back = validate(mesh.with_points(fields.advect(sc.field, mesh.points, 0.0, 1.0)))
+    assert back.ok and back.min_volume_ratio > 0.99
+    res = {r.check: r for r in check_scene(sc)}
+    fv = res["frames_valid"]
+    assert not fv.ok
+    assert fv.numbers["frames_validated"] == 20 and fv.numbers["frames_rendered"] == 2
+    assert fv.numbers["first_bad"].endswith("of 20") and 0.0 < fv.numbers["t"] < 0.5
+    assert "inverted" in fv.message and "Lower the field strength" in fv.message
+    assert not res["walk_matches_kdtree"].ok and "not run" in res["walk_matches_kdtree"].message

@@ -450,6 +450,33 @@ def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     assert ((far > hi) | (far < lo)).any(axis=1).all()
 
 
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_early_exit_masks_widen_the_box(precision):
+    """The early-exit bits are set exactly for faces beyond the widened slabs: never on a face
+    whose vertices all lie on the constrained box (they touch its planes: a narrowed slab would
+    mark the box's own faces and stop rays before they hit them), always on a face a full grid
+    step beyond a plane."""
+    from deformtet import trace as tr
+
+    mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
+    topo = tr._topology(mesh)
+    pts = topo.points(mesh, precision)
+    masks = tr.cull_masks(topo, pts).reshape(-1, 4)
+    fv = topo.rec[:, :4][:, K._FVA]  # (m, 4, 3) layout vertex ids of each local face
+    on_surf = np.zeros(len(pts), bool)
+    on_surf[topo.surf_verts] = True
+    touching = on_surf[fv].all(axis=2)
+    assert touching.sum() > 100
+    assert not masks[touching].any()
+    x = np.asarray(pts, np.float64)[fv][..., 0]  # (m, 4, 3) x of each face's vertices
+    beyond_hi = (x >= 8.0).all(axis=2)
+    beyond_lo = (x <= 4.0).all(axis=2)
+    assert beyond_hi.sum() > 1000 and beyond_lo.sum() > 1000
+    assert ((masks[beyond_hi] & 1) == 1).all()  # bit 0: above slab 0 (x)
+    assert ((masks[beyond_lo] & 2) == 2).all()  # bit 1: below it
+    assert not (masks[~beyond_hi & (x <= 7.0).any(axis=2)] & 1).any()
+
+
 KDOP_DIRS = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 1), (1, 1, -1), (1, -1, 1), (-1, 1, 1),
              (1, 1, 0), (1, -1, 0), (1, 0, 1), (1, 0, -1), (0, 1, 1), (0, 1, -1)]
 
