@@ -600,10 +600,9 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
     ut, left through its local face uf: the face (i0, i1, i2) in ut's outward order, with its
     projected coordinates (the carried face).
 
-    R and P are the flat record and point arrays.  TM (flat, per tet and local face, indexed by
-    the face code ``4 * tet + face``) and rmask (the ray's) are the early-exit masks
-    (``_cull_masks``, ``_ray_cull_mask``): a ray entering a tet through a face with
-    ``TM & rmask`` is beyond a plane of the constrained faces' box that it moves away from, so
+    R and P are the flat record and point arrays.  TM (per vertex) and rmask (the ray's) are
+    the early-exit masks (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a
+    face (the carried face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the constrained faces' box that it moves away from, so
     nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0,
     i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the outward order of
     ``tet`` with its projected coordinates.  Inlined at numba's level into the ray loop, so that
@@ -618,7 +617,7 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
             ut = uc >> _U2
             k = uc & _U3
             steps += 1
-            if TM[uc] & rmask:
+            if TM[i0] & TM[i1] & TM[i2] & rmask:
                 code = -1  # entered beyond the constrained faces' box for good: a miss
                 break
             # entry face of ut = local face k; its outward order (x, y, z) is a rotation of the
@@ -818,7 +817,8 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             if t < 0:
                 done = ST_LOST
                 t = t0
-            elif TM[4 * t] & TM[4 * t + 1] & rmask:  # the whole start tet is beyond, moving away
+            elif TM[R2[t, 0]] & TM[R2[t, 1]] & TM[R2[t, 2]] & TM[R2[t, 3]] & rmask:
+                # the whole start tet is beyond, moving away
                 done = ST_MISS
             if done >= 0:
                 _end_unwalked(i, done, 1, t, out_t, out_face, out_steps, out_status, out_tet,
@@ -891,8 +891,8 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     same and its projections subtract nothing).  seq (n,): the order in which the rays are
     traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
-    TM (4 m,) uint32: early-exit masks per tet and local face (``_cull_masks``; all zero walks
-    every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces
+    TM (n_points,) uint32: early-exit masks per vertex (``_vertex_masks``; a face's are the AND
+    of its vertices'; all zero walks every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces
     (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
     as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
     rays start their own walks in, the local face they entered it through and the tets visited
@@ -1021,8 +1021,8 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
         pre = 0
         while pre < max_steps:
             code = np.int64(R[8 * t + 4 + f])
-            if code < 0 or (TM[code] & tmask) != 0:
-                break  # a constrained or boundary face, or an early exit: each ray decides
+            if code < 0:
+                break  # a constrained or boundary face: each ray decides
             u = code >> 2
             k = code & 3
             l0 = np.int64(k == 0)
@@ -1032,6 +1032,8 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
             xi = np.int64(R[8 * u + l0])
             yi = np.int64(R[8 * u + l1])
             zi = np.int64(R[8 * u + l2])
+            if (TM[xi] & TM[yi] & TM[zi] & tmask) != 0:
+                break  # an early exit some ray of the tile may take: each ray decides
             # the walk's decision in u (see _walk): sigma(apex, x), then sigma(apex, y) or z
             s1 = _certified(P, ai, xi, ox, oy, oz, C, c0, TILE_MARGIN)
             if s1 == 0:
@@ -1095,15 +1097,16 @@ def _ray_cull_mask(dx, dy, dz):
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def _cull_masks(R2, pts, sv, out):
-    """out[4 t + f]: the k-DOP planes face f of tet t lies beyond (see above); the k-DOP is that
-    of the points sv (the vertices of the constrained faces), widened by BOX_MARGIN (f64) or
+def _vertex_masks(pts, sv, vm):
+    """vm[v] (n,) uint32: the k-DOP planes vertex v lies beyond (see above); the k-DOP is that of
+    the points sv (the vertices of the constrained faces), widened by BOX_MARGIN (f64) or
     BOX_MARGIN_F32 times the largest |coordinate| of pts (3 times that on the diagonals): far
-    above the walk's rounding, so a ray the walk's signs send through such a face passes far
-    from every constrained face.  No points: all zero."""
-    m = R2.shape[0]
+    above the walk's rounding, so a ray the walk's signs send through a face whose three
+    vertices share a bit passes far from every constrained face.  A face's bits are the AND of
+    its vertices' (the walk forms it from the ids of the face it enters through).  No points:
+    all zero."""
     n = pts.shape[0]
-    vm = np.zeros(n, np.uint32)
+    vm[:] = 0
     if len(sv) > 0:
         lo = np.full(N_KDOP, np.inf)
         hi = np.full(N_KDOP, -np.inf)
@@ -1136,15 +1139,6 @@ def _cull_masks(R2, pts, sv, out):
                 if w < lo[p]:
                     mk |= np.uint32(2) << np.uint32(2 * p)
             vm[v] = mk
-    for t in prange(m):
-        m0 = vm[R2[t, 0]]
-        m1 = vm[R2[t, 1]]
-        m2 = vm[R2[t, 2]]
-        m3 = vm[R2[t, 3]]
-        out[4 * t] = m1 & m2 & m3
-        out[4 * t + 1] = m0 & m2 & m3
-        out[4 * t + 2] = m0 & m1 & m3
-        out[4 * t + 3] = m0 & m1 & m2
 
 
 # ----------------------------------------------------------------------------- point location

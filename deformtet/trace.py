@@ -350,30 +350,31 @@ def _no_cull(topo) -> np.ndarray:
     """All-zero masks (no early exit), one shared array per topology (never written)."""
     z = getattr(topo, "_zero_masks", None)
     if z is None:
-        z = np.zeros(4 * topo.n_tets, np.uint32)
+        z = np.zeros(topo.n_points, np.uint32)
         topo._zero_masks = z
     return z
 
 
 def _auto_cull(topo, pts, n_rays):
-    """The early-exit masks when the rays can repay their cost (a pass over the tets, about
-    2 ms for 300,000), otherwise none: a handful of rays on a big mesh walks to the end."""
-    return cull_masks(topo, pts) if 16 * n_rays >= topo.n_tets else _no_cull(topo)
+    """The early-exit masks when the rays can repay their cost (a pass over the vertices),
+    otherwise none: a handful of rays on a big mesh walks to the end."""
+    return cull_masks(topo, pts) if 16 * n_rays >= len(pts) else _no_cull(topo)
 
 
 def cull_masks(topo, pts) -> np.ndarray:
-    """(4 m,) uint32 early-exit masks per tet and local face for these points (layout order).
+    """(n_points,) uint32 early-exit masks per vertex for these points (layout order).
 
-    Bit 2p (2p + 1) of entry ``4 t + f`` is set when the three vertices of face f of tet t all
-    lie above (below) the slab p of the constrained faces' 26-plane k-DOP (directions
-    ``_walk_kernels._KDOP_DIRS``: p < 3 are the bounding box's axes), the slabs widened by
-    ``_walk_kernels.BOX_MARGIN`` of the largest coordinate (float32: ``BOX_MARGIN_F32``) so
-    that no rounding can mark a face beyond that is not.  A walk entering a tet through such a
-    face while moving away from that plane (or parallel to it) has nothing left to hit and
-    ends as a miss.
+    Bit 2p (2p + 1) of a vertex's entry is set when it lies above (below) the slab p of the
+    constrained faces' 26-plane k-DOP (directions ``_walk_kernels._KDOP_DIRS``: p < 3 are the
+    bounding box's axes), the slabs widened by ``_walk_kernels.BOX_MARGIN`` of the largest
+    coordinate (float32: ``BOX_MARGIN_F32``) so that no rounding can mark a face beyond that
+    is not.  A face's bits are the AND of its three vertices': a walk entering a tet through a
+    face with bit 2p (2p + 1) while moving away from that plane (or parallel to it) has nothing
+    left to hit and ends as a miss.  The walk forms the face's bits from the ids of the face it
+    enters through, so the per-frame cost is one pass over the vertices.
     """
-    out = np.empty(4 * topo.n_tets, np.uint32)
-    _k._cull_masks(topo.rec, pts, topo.surf_verts, out)
+    out = np.empty(len(pts), np.uint32)
+    _k._vertex_masks(pts, topo.surf_verts, out)
     return out
 
 
@@ -546,7 +547,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                     ignore_tri=None, seq=None, cull=None, hull=None, prefix=None, coverage=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared; float64 rays with one origin are
     traced in its frame, ``EYE_FRAME_RAYS_PER_POINT``); seq: tracing order or None;
-    cull: the tets' early-exit masks for pts (``cull_masks``), None to compute them, False to
+    cull: the vertices' early-exit masks for pts (``cull_masks``), None to compute them, False to
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
     no k-DOP cull; prefix: None, or the tiles' shared walk prefixes (``tile_prefixes``; the rays

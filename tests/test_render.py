@@ -578,9 +578,9 @@ def test_tile_prefix_stops_at_early_exit_bits(scene):
     _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
     corners = _tile_corners(64, 64, 8)
     free, _, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
-                                  np.zeros(4 * topo.n_tets, np.uint32))
+                                  np.zeros(topo.n_points, np.uint32))
     walled, _, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
-                                    np.full(4 * topo.n_tets, 2**26 - 1, np.uint32))
+                                    np.full(topo.n_points, 2**26 - 1, np.uint32))
     assert free[:, 2].max() > 0
     assert (walled[:, 2] == 0).all() and (walled[:, 0] == eye_l[0]).all()
 

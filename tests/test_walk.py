@@ -452,17 +452,19 @@ def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_early_exit_masks_widen_the_box(precision):
-    """The early-exit bits are set exactly for faces beyond the widened slabs: never on a face
-    whose vertices all lie on the constrained box (they touch its planes: a narrowed slab would
-    mark the box's own faces and stop rays before they hit them), always on a face a full grid
-    step beyond a plane."""
+    """The early-exit bits (per vertex; a face's are the AND of its vertices') are set exactly
+    for faces beyond the widened slabs: never on a face whose vertices all lie on the
+    constrained box (they touch its planes: a narrowed slab would mark the box's own faces and
+    stop rays before they hit them), always on a face a full grid step beyond a plane."""
     from deformtet import trace as tr
 
     mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
     topo = tr._topology(mesh)
     pts = topo.points(mesh, precision)
-    masks = tr.cull_masks(topo, pts).reshape(-1, 4)
+    vm = tr.cull_masks(topo, pts)
+    assert vm.shape == (len(pts),)
     fv = topo.rec[:, :4][:, K._FVA]  # (m, 4, 3) layout vertex ids of each local face
+    masks = np.bitwise_and.reduce(vm[fv], axis=2)  # (m, 4): a face's bits, as the walk forms them
     on_surf = np.zeros(len(pts), bool)
     on_surf[topo.surf_verts] = True
     touching = on_surf[fv].all(axis=2)
