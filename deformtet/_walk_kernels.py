@@ -726,8 +726,12 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     for ii in range(lo, hi):
         i = seq[ii]
         if use_cv and CV[i] == 0:  # no constrained triangle covers the ray's pixel: a miss
-            _end_unwalked(i, ST_MISS, 0, np.int64(start[i]), out_t, out_face, out_steps,
-                          out_status, out_tet, out_lface, out_bary, out_vid)
+            # (only the outputs a miss is read for: these are most of the camera rays, and the
+            # other four arrays' writes cost about 1 ms per 180,000 rays)
+            out_t[i] = np.inf
+            out_face[i] = -1
+            out_steps[i] = 0
+            out_status[i] = ST_MISS
             continue
         ox, oy, oz = _ray_origin(origins, i)
         kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
@@ -901,7 +905,9 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     (its tile is then computed from PG).  A prefixed ray whose own signs do not confirm its
     tile's start (not expected) starts at start[i] instead.  CV (n,) uint8: 0 for a ray that no
     constrained triangle can be hit by (the camera coverage cull, ``trace.camera_coverage``): it
-    ends as a miss after 0 steps; or an empty array for no such cull.
+    ends as a miss after 0 steps, and only its out_t, out_face, out_steps and out_status are
+    written (its out_tet, out_lface, out_bary and out_vid are left as they were: they are read
+    for hits only); or an empty array for no such cull.
     start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become

@@ -553,7 +553,8 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     no k-DOP cull; prefix: None, or the tiles' shared walk prefixes (``tile_prefixes``; the rays
     must be the pixels they were computed for: in pixel order, or given their tiles);
     coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
-    in the rays' order)."""
+    in the rays' order); such a ray's "tet", "lface", "bary" and "vid" entries are left
+    unwritten (they are read for hits only)."""
     n = len(dirs)
     if seq is None:
         seq = np.arange(n, dtype=np.int64)
