@@ -13,14 +13,15 @@ which is the Plücker side product of the ray and the edge up to a positive fact
 product ``d . ((a - o) x (b - o))`` in the sheared frame):
 
 - it is the same number for the two tets of a face and for all tets around an edge: the
-  floating-point stage is exactly antisymmetric (``fl(X_a Y_b) = fl(Y_b X_a)`` and
-  ``fl(u - v) = -fl(v - u)``), so it equals the evaluation with the lower global vertex index
-  first, negated otherwise; so are the exact stage and the perturbation below (only an edge
-  that projects to one point uses the canonical order explicitly);
-- its sign is exact for the projected (floating-point) positions: a floating-point filter
-  certifies almost every sign; the rest are decided exactly by Kahan's 2x2 determinant with
-  fused multiply-adds (three FMAs, inlined) -- for the float32 path the projected coordinates are float32, so the float64
-  products are exact and no filter is needed;
+  floating-point stage is exactly antisymmetric (``fl(X_a Y_b) = fl(Y_b X_a)``), so it equals
+  the evaluation with the lower global vertex index first, negated otherwise; so are the exact
+  stage and the perturbation below (only an edge that projects to one point uses the canonical
+  order explicitly);
+- its sign is exact for the projected (floating-point) positions: when the two rounded
+  products differ, their order is that of the exact ones (rounding is monotonic); when they
+  are equal, Kahan's 2x2 determinant with fused multiply-adds (three FMAs, inlined) decides --
+  for the float32 path the projected coordinates are float32, so the float64 products are
+  exact and equal products mean a zero;
 - an exactly zero sign (a ray through a vertex or along an edge) is broken by one symbolic
   perturbation of the ray, moving its 2D position to ``(eps, eps^2)``: the sign becomes the sign of
   ``Y_a - Y_b``, then of ``X_b - X_a``; an edge projecting to a single point gets +1 in canonical
@@ -43,10 +44,6 @@ from numba.extending import intrinsic, overload
 
 from .predicates import _orient_filter_one
 
-#: Static filter bound for the sign of ``fl(a*b - c*d)``: the true value lies within
-#: ``ERR_SIDE * (|fl(a*b)| + |fl(c*d)|)`` of the computed one (two product roundings of at most
-#: 2^-53 relative each; the factor 3 leaves room for the rounding of the bound itself).
-ERR_SIDE = 3.0 * 2.0**-53
 
 # local vertices of the face opposite each local vertex, outward order (TetMesh.FACE_VERTS)
 _FVA = np.array(((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1)), dtype=np.int64)
@@ -166,12 +163,11 @@ def _exact_sign2(ax, ay, bx, by):
 def _side(ia, ax, ay, ib, bx, by, exact32):
     """sigma(a, b): exact, never-zero sign of the ray against the edge a -> b; antisymmetric.
 
-    Filter: with p1 = fl(a_x b_y) and p2 = fl(a_y b_x), the sign of E is that of p1 - p2 when
-    |fl(p1 - p2)| exceeds ERR_SIDE (|p1| + |p2|) (float32 coordinates: whenever p1 != p2, the
-    products being exact).  Swapping a and b swaps p1 and p2 exactly, so this stage needs no
-    canonical order.  The sign is taken from ``p1 > p2`` rather than from the difference: the
-    branch on it (the walk's unpredictable one) then waits for the two products only, while the
-    filter's own branch, almost always taken, waits for the bound.  Otherwise the exact sign
+    Fast stage: with p1 = fl(a_x b_y) and p2 = fl(a_y b_x), whenever p1 != p2 the sign of E is
+    that of p1 - p2, exactly: rounding is monotonic, so a_x b_y <= a_y b_x would give
+    p1 <= p2.  (float32 coordinates: the float64 products are exact anyway.)  Swapping a and b
+    swaps p1 and p2, so this stage needs no canonical order; the walk's unpredictable branch
+    waits for the two products only.  When p1 == p2, the exact sign
     (``_exact_sign2``, antisymmetric too), and for an exact zero the symbolic perturbation of
     the ray to (eps, eps^2) in the projection plane,
     E_eps(a, b) = E(a, b) + eps (a_y - b_y) - eps^2 (a_x - b_x): the sign of a_y - b_y, then of
@@ -184,12 +180,9 @@ def _side(ia, ax, ay, ib, bx, by, exact32):
     """
     p1 = ax * by
     p2 = ay * bx
-    if exact32:
-        if p1 != p2:
-            return 1 if p1 > p2 else -1
-    else:
-        if abs(p1 - p2) > ERR_SIDE * (abs(p1) + abs(p2)):
-            return 1 if p1 > p2 else -1
+    if p1 != p2:
+        return 1 if p1 > p2 else -1
+    if not exact32:  # equal rounded products, perhaps unequal exact ones
         s = _exact_sign2(ax, ay, bx, by)
         if s != 0:
             return s
@@ -602,8 +595,8 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
 
     R and P are the flat record and point arrays.  TM (per vertex) and rmask (the ray's) are
     the early-exit masks (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a
-    face (the carried face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the constrained faces' box that it moves away from, so
-    nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0,
+    face (the carried face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the
+    constrained faces' box that it moves away from, so nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0,
     i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the outward order of
     ``tet`` with its projected coordinates.  Inlined at numba's level into the ray loop, so that
     the ray's origin, a constant 0 in the eye's frame (``_eye_frame``), folds away.
@@ -896,8 +889,8 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
     TM (n_points,) uint32: early-exit masks per vertex (``_vertex_masks``; a face's are the AND
-    of its vertices'; all zero walks every ray to its end).  KD (26,) float64: the widened k-DOP of the constrained faces
-    (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
+    of its vertices'; all zero walks every ray to its end).  KD (26,) float64: the widened
+    k-DOP of the constrained faces (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
     as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
     rays start their own walks in, the local face they entered it through and the tets visited
     before it (added to their steps; 0: no prefix), or an empty array for none; PG: (image width,

@@ -81,8 +81,10 @@ class SceneRun:
             self._fail_rest("build", "the build failed")
             return
         lo, hi = mesh.points.min(axis=0), mesh.points.max(axis=0)
+        events, in_anim, rendered = _frame_events(np.asarray(self.animation_times, np.float64),
+                                                  times)
         problems = []
-        for t in times:
+        for t in events:
             eye, _ = sc.eye_target(t)
             if (eye <= lo).any() or (eye >= hi).any():
                 problems.append(f"the camera at t={t:.4g} ({np.round(eye, 4).tolist()}) is "
@@ -98,24 +100,29 @@ class SceneRun:
             self._fail_rest("build", "the camera leaves the domain")
             return
         # ---- frames
-        pts = mesh.points
+        # every frame of the animation is validated, the check frames are also rendered (a
+        # field may invert tets between check frames and undo it by t1); the points follow the
+        # animation's own frames, and a check time between two of them is advected from the
+        # frame before it
         surf_idx = np.unique(mesh.surface_faces)
         min_ratio, min_sj, worst_agree, lost, cap = np.inf, np.inf, 1.0, 0, 0
         bad_frame = None
         agree_fail = None
         d_lo, d_hi = lo, hi
-        # every frame of the animation is validated, the check frames are also rendered: a
-        # field may invert tets between check frames and undo it by t1
-        anim = np.asarray(self.animation_times, dtype=np.float64)
-        steps = np.unique(np.concatenate([anim, times]))
-        rendered = np.isin(steps, times)
-        for k, t in enumerate(steps):
-            if k > 0:
-                pts = fields.advect(sc.field, pts, steps[k - 1], t)
-            hit = np.flatnonzero(anim == t)
-            where = (f"frame {int(hit[0])} of {len(anim)}" if len(hit)
-                     else f"check time {t:.6g}")
+        anim_pts, anim_t, n_valid, n_rendered = mesh.points, events[0], 0, 0
+        n_anim = len(self.animation_times)
+        for k, t in enumerate(events):
+            if in_anim[k] >= 0:
+                if t != anim_t:
+                    anim_pts = fields.advect(sc.field, anim_pts, anim_t, t)
+                    anim_t = t
+                pts = anim_pts
+                where = f"frame {in_anim[k]} of {n_anim}"
+            else:
+                pts = fields.advect(sc.field, anim_pts, anim_t, t)
+                where = f"check time {t:.6g}"
             cur = mesh.with_points(pts)
+            n_valid += 1
             rep = validate(cur)
             min_ratio = min(min_ratio, rep.min_volume_ratio)
             min_sj = min(min_sj, rep.min_scaled_jacobian)
@@ -126,9 +133,10 @@ class SceneRun:
             if (sp <= d_lo).any() or (sp >= d_hi).any():
                 bad_frame = (where, t, "swept geometry leaves the domain")
                 break
-            if not rendered[k]:
+            if rendered[k] < 0:
                 continue
-            i = int(np.flatnonzero(times == t)[0])
+            i = int(rendered[k])
+            n_rendered += 1
             cam = sc.camera_at(t)
             res = render(cur, cam, light=sc.light_at(t), shadows=False)
             kd = KdTree.build(cur.points, cur.surface_faces)
@@ -140,7 +148,7 @@ class SceneRun:
                 worst_agree = agree
             if (agree < MIN_AGREEMENT or res.lost or res.step_cap_hits) and agree_fail is None:
                 agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
-        nums = {"frames_validated": len(steps), "frames_rendered": len(times),
+        nums = {"frames_validated": n_valid, "frames_rendered": n_rendered,
                 "min_volume_ratio": float(min_ratio), "min_scaled_jacobian": float(min_sj)}
         if bad_frame is None:
             self.results["frames_valid"] = CheckResult(name, "frames_valid", True, numbers=nums)
@@ -181,14 +189,42 @@ class SceneRun:
                                                              "field (reversible_tolerance=None)")
             return
         diag = float(np.linalg.norm(hi - lo))
-        err = float(np.abs(pts[surf_idx] - mesh.points[surf_idx]).max() / diag)
+        end = (anim_pts if anim_t == sc.t1
+               else fields.advect(sc.field, anim_pts, anim_t, float(sc.t1)))
+        err = float(np.abs(end[surf_idx] - mesh.points[surf_idx]).max() / diag)
         ok = err <= tol
         self.results["reversible"] = CheckResult(
             name, "reversible", ok, numbers={"return_error_rel": err, "tolerance": tol},
-            message="" if ok else (f"scene {name!r}: at t1={times[-1]:.4g} the surface is "
+            message="" if ok else (f"scene {name!r}: at t1={float(sc.t1):.4g} the surface is "
                                    f"{err:.3g} (relative to the domain diagonal) from its start, "
                                    f"above the tolerance {tol:g}. Use more frames (smaller steps) "
                                    "or check that t1 is a multiple of the field's period"))
+
+
+def _frame_events(anim, checks):
+    """The times a check visits, in the animation's order (t0 to t1, either way round): every
+    animation frame ``anim`` and every check frame ``checks`` (a check time within 1e-12 of the
+    animation's span of a frame time is that frame).  Returns (times, index in anim or -1,
+    index in checks or -1), each (k,)."""
+    span = abs(float(anim[-1] - anim[0])) or 1.0
+    snapped = np.array(checks, dtype=np.float64)
+    for j, c in enumerate(snapped):
+        near = int(np.argmin(np.abs(anim - c)))
+        if abs(anim[near] - c) <= 1e-12 * span:
+            snapped[j] = anim[near]
+    sign = -1.0 if anim[-1] < anim[0] else 1.0
+    times = np.unique(np.concatenate([anim, snapped]))
+    times = times[np.argsort(sign * times, kind="stable")]
+    in_anim = np.full(len(times), -1, np.int64)
+    rendered = np.full(len(times), -1, np.int64)
+    for k, t in enumerate(times):
+        a = np.flatnonzero(anim == t)
+        c = np.flatnonzero(snapped == t)
+        if len(a):
+            in_anim[k] = a[0]
+        if len(c):
+            rendered[k] = c[0]
+    return times, in_anim, rendered
 
 
 def check_scene(scene: Scene, frames: int | None = None, size: int | None = None):

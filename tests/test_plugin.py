@@ -100,7 +100,28 @@ def test_frames_between_check_frames_are_validated():
     res = {r.check: r for r in check_scene(sc)}
     fv = res["frames_valid"]
     assert not fv.ok
-    assert fv.numbers["frames_validated"] == 20 and fv.numbers["frames_rendered"] == 2
-    assert fv.numbers["first_bad"].endswith("of 20") and 0.0 < fv.numbers["t"] < 0.5
+    first = fv.numbers["first_bad"]  # "frame k of 20"
+    assert first.startswith("frame ") and first.endswith(" of 20") and 0.0 < fv.numbers["t"] < 0.5
+    k = int(first.split()[1])
+    assert fv.numbers["frames_validated"] == k + 1  # frames 0..k, then it stopped
+    assert fv.numbers["frames_rendered"] == 1  # t0; the other check frame, t1, is after k
     assert "inverted" in fv.message and "Lower the field strength" in fv.message
     assert not res["walk_matches_kdtree"].ok and "not run" in res["walk_matches_kdtree"].message
+
+
+def test_check_frame_times_follow_the_animation():
+    """The times a scene check visits: the animation's frames in its own order (t1 < t0 runs
+    backwards), check frames snapped onto the animation's frames they equal up to rounding."""
+    import numpy as np
+
+    from deformtet.check import _frame_events
+
+    anim = np.linspace(0.0, 1.0, 16)
+    times, in_anim, rendered = _frame_events(anim, np.linspace(0.0, 1.0, 6))
+    assert np.linspace(0.0, 1.0, 6)[3] != anim[9]  # 0.6 against 0.6000000000000001
+    np.testing.assert_array_equal(times, anim)  # every check time is one of the frames
+    np.testing.assert_array_equal(in_anim, np.arange(16))
+    assert [int(k) for k in np.flatnonzero(rendered >= 0)] == [0, 3, 6, 9, 12, 15]
+    times, in_anim, rendered = _frame_events(np.linspace(1.0, 0.0, 5), np.array([1.0, 0.1]))
+    np.testing.assert_allclose(times, [1.0, 0.75, 0.5, 0.25, 0.1, 0.0])  # backwards
+    assert in_anim.tolist() == [0, 1, 2, 3, -1, 4] and rendered.tolist() == [0, -1, -1, -1, 1, -1]

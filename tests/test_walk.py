@@ -209,7 +209,8 @@ def test_side_is_exact_antisymmetric_and_perturbed():
     (sign of a_y - b_y, then of b_x - a_x) where it is zero, +1 with the lower id first for a
     point-edge, and sigma(b, a) = -sigma(a, b) always."""
     cases = _near_singular_cases(2000, 12)
-    cases += [(1.0, 2.0, 1.0, 2.0), (0.0, 0.0, 0.0, 0.0), (2.0, 4.0, 1.0, 2.0), (1.0, 0.0, 3.0, 0.0)]
+    cases += [(1.0, 2.0, 1.0, 2.0), (0.0, 0.0, 0.0, 0.0), (2.0, 4.0, 1.0, 2.0),
+              (1.0, 0.0, 3.0, 0.0)]
     for ax, ay, bx, by in cases:
         for exact32 in (False, True):
             if exact32:  # the float32 path sees float32 coordinates
