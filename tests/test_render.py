@@ -585,6 +585,56 @@ def test_tile_prefix_stops_at_early_exit_bits(scene):
     assert (walled[:, 2] == 0).all() and (walled[:, 0] == eye_l[0]).all()
 
 
+def test_tile_prefix_stops_at_the_first_flagged_face(scene, monkeypatch):
+    """The prefix tests a face's early-exit bits as the AND of its three vertices' bits: with
+    bits on the vertices far from the eye only, each tile's prefix is its unflagged walk cut
+    just before the first face it would enter whose three vertices all carry them (the walk
+    itself read step by step from prefixes capped at 1, 2, ... steps)."""
+    from deformtet import trace as tr
+    from deformtet import _walk_kernels as K
+    from deformtet.render import _tile_corners
+
+    topo = tr._topology(scene)
+    pts = topo.points(scene, "float64")
+    _, d = CAM.rays()
+    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
+    corners = _tile_corners(64, 64, 8)
+    zero = np.zeros(topo.n_points, np.uint32)
+
+    def prefixes(masks):
+        return tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8, masks)[0]
+
+    free = prefixes(zero)
+    longest = int(free[:, 2].max())
+    assert longest >= 3
+    path = []  # path[s - 1][j]: (tet, entry face) of tile j after s shared steps
+    for cap in range(1, longest + 1):
+        monkeypatch.setattr(tr, "TILE_PREFIX_MAX", cap)
+        path.append(prefixes(zero))
+    monkeypatch.undo()
+    # flag the vertices beyond the median distance at which the free prefixes' last entry
+    # faces begin: about half of those faces get all three vertices flagged
+    dist = np.linalg.norm(pts - CAM.eye, axis=1)
+    ends = free[free[:, 2] > 0]
+    fv = topo.rec[:, :4][ends[:, 0]][np.arange(len(ends))[:, None], K._FVA[ends[:, 1]]]
+    far = dist > np.median(dist[fv].min(axis=1))
+    cut = prefixes(np.where(far, np.uint32(2**26 - 1), np.uint32(0)))
+    want = np.zeros(len(free), np.int64)
+    for j in range(len(free)):
+        for s in range(1, int(free[j, 2]) + 1):
+            u, k = path[s - 1][j, 0], path[s - 1][j, 1]
+            if far[topo.rec[u, K._FVA[k]]].all():
+                break
+            want[j] = s
+    assert (want < free[:, 2]).sum() > 5 and (want > 0).sum() > 5  # both cases occur
+    np.testing.assert_array_equal(cut[:, 2], want)
+    stopped = want > 0
+    for c in (0, 1):
+        np.testing.assert_array_equal(
+            cut[stopped, c], [path[w - 1][j, c] for j, w in zip(np.flatnonzero(stopped),
+                                                                 want[stopped])])
+
+
 def test_unconfirmed_prefix_start_falls_back_to_the_eye(scene):
     """A ray whose own signs do not confirm its tile's prefix start walks from the eye instead:
     corrupt every tile's start to the eye's tet entered through face j, 7 tets after the eye.
