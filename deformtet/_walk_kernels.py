@@ -596,9 +596,10 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
     R and P are the flat record and point arrays.  TM (per vertex) and rmask (the ray's) are
     the early-exit masks (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a
     face (the carried face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the
-    constrained faces' box that it moves away from, so nothing is left to hit (a miss).  Returns (status, tri, tet, local face, steps, i0, X0, Y0,
-    i1, X1, Y1, i2, X2, Y2) where (i0, i1, i2) is the last exit face in the outward order of
-    ``tet`` with its projected coordinates.  Inlined at numba's level into the ray loop, so that
+    constrained faces' box that it moves away from, so nothing is left to hit (a miss).
+    Returns (status, tri, tet, local face, steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2) where
+    (i0, i1, i2) is the last exit face in the outward order of ``tet`` with its projected
+    coordinates.  Inlined at numba's level into the ray loop, so that
     the ray's origin, a constant 0 in the eye's frame (``_eye_frame``), folds away.
     """
     exact32 = _is_f32(P)  # compile-time constant
@@ -890,13 +891,14 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     the same tets one after another); every output is indexed by ray, not by position in seq.
     TM (n_points,) uint32: early-exit masks per vertex (``_vertex_masks``; a face's are the AND
     of its vertices'; all zero walks every ray to its end).  KD (26,) float64: the widened
-    k-DOP of the constrained faces (``_kdop_bounds``), or an empty array for no k-DOP cull; a ray whose half-line misses it ends
-    as a miss after 0 steps.  PT (nt, 3) int64: per image tile (``_tile_prefixes``) the tet its
-    rays start their own walks in, the local face they entered it through and the tets visited
-    before it (added to their steps; 0: no prefix), or an empty array for none; PG: (image width,
-    tile side, tiles per row); PX (n,): the tile of each ray, or empty when ray i is pixel i
-    (its tile is then computed from PG).  A prefixed ray whose own signs do not confirm its
-    tile's start (not expected) starts at start[i] instead.  CV (n,) uint8: 0 for a ray that no
+    k-DOP of the constrained faces (``_kdop_bounds``), or an empty array for no k-DOP cull; a
+    ray whose half-line misses it ends as a miss after 0 steps.  PT (nt, 3) int64: per image
+    tile (``_tile_prefixes``) the tet its rays start their own walks in, the local face they
+    entered it through and the tets visited before it (added to their steps; 0: no prefix), or
+    an empty array for none; PG: (image width, tile side, tiles per row); PX (n,): the tile of
+    each ray, or empty when ray i is pixel i (its tile is then computed from PG).  A prefixed
+    ray whose own signs do not confirm its tile's start (not expected) starts at start[i]
+    instead.  CV (n,) uint8: 0 for a ray that no
     constrained triangle can be hit by (the camera coverage cull, ``trace.camera_coverage``): it
     ends as a miss after 0 steps, and only its out_t, out_face, out_steps and out_status are
     written (its out_tet, out_lface, out_bary and out_vid are left as they were: they are read
