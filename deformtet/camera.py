@@ -127,16 +127,36 @@ class Camera:
         up = np.cross(right, fwd)
         return fwd, right, up
 
-    def directions(self) -> np.ndarray:
-        """(height * width, 3) float64 unit directions in row-major pixel order."""
+    def directions(self, pixels=None) -> np.ndarray:
+        """Unit ray directions.
+
+        Parameters
+        ----------
+        pixels : (k,) int64, optional
+            Row-major pixel indices (such as a tile order): the directions of those pixels, in
+            that order, bit for bit the rows of the full array.  Default: every pixel.
+
+        Returns
+        -------
+        (height * width, 3) or (k, 3) float64
+            In row-major pixel order, or in the order of ``pixels``.
+        """
         fwd, right, up = self.basis
         tan_y = np.tan(np.radians(self.fov_deg) / 2.0)
         tan_x = tan_y * self.width / self.height
         x = (2.0 * (np.arange(self.width) + 0.5) / self.width - 1.0) * tan_x
         y = (1.0 - 2.0 * (np.arange(self.height) + 0.5) / self.height) * tan_y
         # normalize(fwd + x right + y up) per pixel, in one parallel pass
-        d = np.empty((self.width * self.height, 3))
-        _sk.pinhole_directions(fwd, right, up, x, y, d)
+        if pixels is None:
+            d = np.empty((self.width * self.height, 3))
+            _sk.pinhole_directions(fwd, right, up, x, y, d)
+            return d
+        px = np.ascontiguousarray(pixels, dtype=np.int64)
+        if px.ndim != 1 or (len(px) and (px.min() < 0 or px.max() >= self.width * self.height)):
+            raise ValueError(f"pixels must be a 1D array of indices below "
+                             f"{self.width * self.height} (row-major pixels of this camera)")
+        d = np.empty((len(px), 3))
+        _sk.pinhole_directions_at(fwd, right, up, x, y, px, d)
         return d
 
     def rays(self) -> tuple[np.ndarray, np.ndarray]:

@@ -40,6 +40,8 @@ PALETTE = ((0.80, 0.72, 0.60), (0.55, 0.70, 0.88), (0.62, 0.82, 0.55), (0.88, 0.
 #: Display gamma of the 8-bit images.
 GAMMA = 2.2
 _GAMMA_THRESHOLDS = _sk.encode_thresholds(GAMMA)  # the 8-bit encoding's steps, in linear values
+_PALETTE = np.asarray(PALETTE, dtype=np.float64)
+_BACKGROUND = np.asarray(BACKGROUND, dtype=np.float64)
 #: The walk traces camera rays in square tiles of this many pixels (then restores row-major
 #: order): rays of one parallel task then share the tets they visit (about 15% faster than
 #: image rows on the Armadillo benchmark).
@@ -80,17 +82,34 @@ def _prefix_tile_of_ray(height: int, width: int) -> np.ndarray:
     return out
 
 
-def _to_pixel_order(order, rgb, t, face, steps, shadowed):
-    """A render's per-ray results in tile order (``order[k]`` is the pixel of ray k) back in
-    pixel order; shadowed may be None."""
+def _shade_to_pixels(order, face, normals, ldir, lit, visible, mesh, light, t, steps):
+    """:func:`shade` of a walk's rays in tile order (``order[k]`` is the pixel of ray k),
+    written in pixel order with the depth, face, steps and the shadowed mask (lit and not
+    visible; None when visible is None): (rgb, t, face, steps, shadowed)."""
+    n = len(order)
     t = np.ascontiguousarray(t, np.float64)
     face = np.ascontiguousarray(face, np.int64)
     steps = np.ascontiguousarray(steps, np.int32)
-    out = (np.empty_like(rgb), np.empty_like(t), np.empty_like(face), np.empty_like(steps),
-           np.empty(len(t) if shadowed is not None else 1, np.bool_))
-    sh = np.zeros(1, np.bool_) if shadowed is None else np.ascontiguousarray(shadowed)
-    _sk.to_pixel_order(order, rgb, t, face, steps, sh, shadowed is not None, *out)
-    return out[0], out[1], out[2], out[3], (None if shadowed is None else out[4])
+    o_rgb, o_t, o_face, o_steps = (np.empty((n, 3), np.uint8), np.empty(n), np.empty(n, np.int64),
+                                   np.empty(n, np.int32))
+    o_sh = np.empty(n if visible is not None else 1, np.bool_)
+    vis = np.zeros(1, np.bool_) if visible is None else np.ascontiguousarray(visible, np.bool_)
+    _sk.shade_to_pixels(order, face, normals, ldir, lit, vis, visible is not None,
+                        np.ascontiguousarray(mesh.surface_ids, np.int64), True, _PALETTE,
+                        float(light.intensity), float(AMBIENT), _BACKGROUND, _GAMMA_THRESHOLDS, t,
+                        steps, o_rgb, o_t, o_face, o_steps, o_sh)
+    return o_rgb, o_t, o_face, o_steps, (None if visible is None else o_sh)
+
+
+@functools.lru_cache(maxsize=8)
+def _tile_corner_rays(height: int, width: int) -> np.ndarray:
+    """(nt, 4) int64: the positions in tile order (:func:`tile_order`) of each prefix tile's
+    corner pixels (``_tile_corners(height, width, PREFIX_TILE)``).  Read-only, cached."""
+    inv = np.empty(height * width, np.int64)
+    inv[tile_order(height, width)] = np.arange(height * width)
+    out = inv[_tile_corners(height, width, PREFIX_TILE)]
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=16)
@@ -284,7 +303,7 @@ def shade(face, normals, light_dirs, visible, *, surface_ids=None, light_intensi
            else np.ascontiguousarray(surface_ids, dtype=np.int64))
     _sk.shade(face, np.ascontiguousarray(normals, dtype=np.float64),
               np.ascontiguousarray(light_dirs, dtype=np.float64), vis, visible is not None, sid,
-              surface_ids is not None, np.asarray(PALETTE, dtype=np.float64),
+              surface_ids is not None, _PALETTE,
               float(light_intensity), float(ambient), np.asarray(background, dtype=np.float64),
               _GAMMA_THRESHOLDS, out)
     return out
@@ -367,8 +386,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     fallback = _trace._check_fallback(fallback)
     light = _as_light(light, camera)
     h, w = camera.shape
-    origins, dirs = camera.rays()
-    n = len(dirs)
+    n = h * w
     timings = {"locate": 0.0, "coverage": 0.0, "tile_prefix": 0.0, "primary": 0.0,
                "shadow": 0.0, "shade": 0.0, "float32_check": 0.0}
     counters = {"primary_lost": 0, "primary_step_cap_hits": 0, "shadow_lost": 0,
@@ -397,8 +415,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         # kernel reads and writes its arrays in order (scattered writes cost 11% of the trace);
         # every per-ray array stays in tile order until the results are put back in pixel order
         order = _tile_order_writable(h, w)
-        pixel_dirs, dirs = dirs, np.empty_like(dirs)
-        _sk.gather_rows(order, pixel_dirs, dirs)
+        dirs = camera.directions(order)
         start = np.full(n, eye_l[0], dtype=np.int64)
         cov = None
         active = None
@@ -415,8 +432,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         if used == "float64" and tile_prefix:
             # the tets every ray of a tile walks in common, certified once per tile
             t0 = time.perf_counter()
-            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], pixel_dirs,
-                                          _tile_corners(h, w, PREFIX_TILE), w, PREFIX_TILE, cull,
+            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], dirs,
+                                          _tile_corner_rays(h, w), w, PREFIX_TILE, cull,
                                           tiles=_prefix_tile_of_ray(h, w), active=active)
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
@@ -436,11 +453,17 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                                  minlength=len(prefix[0]))
             counters["tile_prefix_steps"] = int(walked @ prefix[0][:, 2])
         t, face, steps = r["t"], r["face"], r["steps"]
-        hit = face >= 0
-        # hit points from the walk's barycentrics (inside the hit triangle)
-        hitp = np.empty((n, 3))
-        _sk.hit_points(face, r["bary"], r["vid"], pts64, hitp)
+        # normals, light directions and the lit mask in one pass, the hit points from the
+        # walk's barycentrics (inside the hit triangle)
+        t0 = time.perf_counter()
+        normals, ldir, lit = np.empty((n, 3)), np.empty((n, 3)), np.empty(n, np.bool_)
+        _sk.surface_terms(face, r["bary"], r["vid"], pts64,
+                          np.ascontiguousarray(mesh.points, np.float64),
+                          np.ascontiguousarray(mesh.surface_faces, np.int64), dirs,
+                          np.asarray(light.position, np.float64), normals, ldir, lit)
+        timings["shade"] += time.perf_counter() - t0
     else:
+        origins, dirs = camera.rays()
         t0 = time.perf_counter()
         t, face, nodes = _call_accelerator(accelerator, origins, dirs, None, stats=True)
         timings["primary"] = time.perf_counter() - t0
@@ -449,13 +472,12 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         hit = face >= 0
         hitp = np.full((n, 3), np.nan)
         hitp[hit] = origins[hit] + t[hit, None] * dirs[hit]
-
-    t0 = time.perf_counter()
-    normals = facing_normals(mesh.points, mesh.surface_faces, face, dirs)
-    ldir, ldist = light_directions(hitp, light)  # misses (NaN) get 0 directions
-    lit = np.empty(n, dtype=np.bool_)
-    _sk.lit_mask(np.ascontiguousarray(face, dtype=np.int64), normals, ldir, lit)
-    timings["shade"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        normals = facing_normals(mesh.points, mesh.surface_faces, face, dirs)
+        ldir, _ = light_directions(hitp, light)  # misses (NaN) get 0 directions
+        lit = np.empty(n, dtype=np.bool_)
+        _sk.lit_mask(np.ascontiguousarray(face, dtype=np.int64), normals, ldir, lit)
+        timings["shade"] += time.perf_counter() - t0
 
     visible = None
     if shadows:
@@ -495,11 +517,13 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                 visible[idx] = (sface < 0) | (sface == face[idx])
 
     t0 = time.perf_counter()
-    rgb = shade(face, normals, ldir, visible, surface_ids=mesh.surface_ids,
-                light_intensity=light.intensity)
-    shadowed = None if visible is None else lit & ~visible
-    if accelerator is None:  # tile order back to pixel order
-        rgb, t, face, steps, shadowed = _to_pixel_order(order, rgb, t, face, steps, shadowed)
+    if accelerator is None:  # shaded and put back from tile order in pixel order in one pass
+        rgb, t, face, steps, shadowed = _shade_to_pixels(order, face, normals, ldir, lit, visible,
+                                                         mesh, light, t, steps)
+    else:
+        rgb = shade(face, normals, ldir, visible, surface_ids=mesh.surface_ids,
+                    light_intensity=light.intensity)
+        shadowed = None if visible is None else lit & ~visible
     cost = None
     if cost_image and not (accelerator is not None and (steps < 0).all()):
         cost = cost_to_rgb(steps.reshape(h, w), cost_vmax)

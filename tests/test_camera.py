@@ -76,3 +76,18 @@ def test_framing_fills_the_view():
 def test_bad_camera_is_a_clear_error(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Camera(**kwargs)
+
+
+def test_directions_of_chosen_pixels_are_the_same_rows():
+    """directions(pixels): the rows of the full array for those pixels, bit for bit, in their
+    order (render traces camera rays in tile order from it, every other renderer from rays())."""
+    cam = Camera([0.3, -0.2, 4.0], [0.1, 0.0, 0.0], fov_deg=47, width=23, height=17)
+    full = cam.directions()
+    rng = np.random.default_rng(3)
+    for px in (rng.permutation(23 * 17), rng.integers(0, 23 * 17, 50), np.arange(0)):
+        got = cam.directions(px)
+        assert got.shape == (len(px), 3)
+        assert np.array_equal(got, full[px])
+    for bad in (np.array([23 * 17]), np.array([-1]), np.zeros((2, 2), np.int64)):
+        with pytest.raises(ValueError, match="pixels must be"):
+            cam.directions(bad)

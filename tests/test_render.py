@@ -225,13 +225,17 @@ def test_tile_order_is_a_permutation_of_tiles():
 
 def test_gamma_encoding_by_thresholds_matches_the_formula():
     """The shader's 8-bit encoding (binary search of the step thresholds) against the direct
-    round(255 v ** (1 / GAMMA)), on a dense grid and at both sides of every step."""
+    round(255 v ** (1 / GAMMA)), on a dense grid, on every step and at both sides of it."""
     from deformtet import _shade_kernels as sk
 
     thr = sk.encode_thresholds(GAMMA)
-    v = np.concatenate([np.linspace(0.0, 1.0, 20001), np.nextafter(thr, 0.0),
-                        np.nextafter(thr, 1.0)])
+    steps = thr[np.isfinite(thr)]
+    assert len(steps) == 255 and (np.diff(steps) > 0).all()
+    v = np.concatenate([np.linspace(0.0, 1.0, 20001), np.nextafter(steps, 0.0),
+                        np.nextafter(steps, 1.0), steps])
     got = np.array([sk._encode(x, thr) for x in v]).astype(int)
+    # by definition: the number of steps at or below v
+    assert np.array_equal(got, np.searchsorted(steps, v, side="right"))
     scaled = v ** (1 / GAMMA) * 255
     expect = np.round(scaled).astype(int)
     assert np.array_equal(got[:20001], expect[:20001])  # the grid: no value near a step
