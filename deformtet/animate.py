@@ -134,10 +134,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     -------
     AnimationResult
     """
-    import fields
-
     from .render import render
-    from .validate import InversionPolicy
 
     scene = scene.reduced(frames=frames, size=size)
     times = scene.times()
@@ -181,9 +178,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     if len(records) != start_frame:  # report and state disagree: start over
         start_frame, points, records = 0, mesh.points, []
 
-    pol = InversionPolicy(mode=policy or scene.policy,
-                          rebuild_fn=_rebuild_fn(scene) if (policy or scene.policy) == "rebuild"
-                          else None)
+    pol = inversion_policy(scene, policy)
     rendered = []
     cur = mesh.with_points(points)
     iterator = range(start_frame, len(times))
@@ -213,17 +208,8 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         else:
             t_prev = float(times[i - 1])
             deform = {}
-
-            def advect_fn(p, a, b, n_sub, _deform=deform):
-                t_start = time.perf_counter()
-                res = fields.advect(scene.field, p, a, b, return_info=True,
-                                    max_step=(b - a) / n_sub if n_sub > 1 else None)
-                _deform["s"] = _deform.get("s", 0.0) + time.perf_counter() - t_start
-                _deform["steps"] = _deform.get("steps", 0) + res.n_steps
-                return res.points
-
-            step = pol.advance(cur, advect_fn, t_prev, t, frame=i,
-                               field=type(scene.field).__name__)
+            advect_fn = advect_frame_fn(scene, deform)
+            step = pol.advance(cur, advect_fn, t_prev, t, frame=i, field=scene.field)
             rep = step.report
             cur = step.mesh
             rec.update(deform_s=deform.get("s", 0.0), deform_steps=deform.get("steps", 0),
@@ -318,6 +304,33 @@ def _warm_up(mesh, scene, times, precision, baselines, have_embree):
 
             render(mesh, cam, light=scene.light_at(t),
                    accelerator=EmbreeScene(mesh.points, mesh.surface_faces))
+
+
+def inversion_policy(scene, policy: str | None = None):
+    """The :class:`deformtet.validate.InversionPolicy` an animation of ``scene`` applies (mode
+    ``policy``, default ``scene.policy``; ``"rebuild"`` re-tetrahedralizes the deformed surfaces
+    with ``scene.build``); the scene checks apply the same."""
+    from .validate import InversionPolicy
+
+    mode = policy or scene.policy
+    return InversionPolicy(mode=mode, rebuild_fn=_rebuild_fn(scene) if mode == "rebuild" else None)
+
+
+def advect_frame_fn(scene, timer=None):
+    """``advect_fn(points, t0, t1, n_substeps)`` for :meth:`InversionPolicy.advance`: the
+    scene's field over one frame, with ``n_substeps`` > 1 capping the step at (t1 - t0) /
+    n_substeps.  timer: a dict that accumulates ``"s"`` (seconds) and ``"steps"``."""
+    import fields
+
+    def advect_fn(p, a, b, n_sub):
+        t_start = time.perf_counter()
+        res = fields.advect(scene.field, p, a, b, return_info=True,
+                            max_step=(b - a) / n_sub if n_sub > 1 else None)
+        if timer is not None:
+            timer["s"] = timer.get("s", 0.0) + time.perf_counter() - t_start
+            timer["steps"] = timer.get("steps", 0) + res.n_steps
+        return res.points
+    return advect_fn
 
 
 def _rebuild_fn(scene):

@@ -7,11 +7,15 @@ pixels, overridable):
   and the geometry swept over all frames;
 - ``frames_valid``: every frame validates exactly (zero inverted and zero degenerate tets):
   every frame of the scene's own animation (``scene.frames``, whatever the check's frame count;
-  advecting and validating cost little next to rendering), and the check frames;
+  advecting and validating cost little next to rendering), and the check frames, each advanced
+  under the scene's inversion policy as the animation advances it (``scene.policy``:
+  ``"substep"`` retries with smaller steps, ``"rebuild"`` re-tetrahedralizes; the retries and
+  rebuilds are counted);
 - ``walk_matches_kdtree``: every check frame's tet walk agrees with a kd-tree rebuilt from the
   same deformed triangles on >= 99.99% of pixels, with zero lost rays and zero step-cap hits;
 - ``reversible`` (scenes with ``reversible_tolerance``): the surface returns to its start at
-  ``t1`` within that fraction of the domain diagonal.
+  ``t1`` within that fraction of the domain diagonal (skipped, saying so, when a rebuild
+  replaced the mesh: its surface vertices no longer follow the field from ``t0``).
 """
 from __future__ import annotations
 
@@ -63,10 +67,10 @@ class SceneRun:
     def _run(self):
         import fields
 
-        from .animate import build_scene_mesh
+        from .animate import advect_frame_fn, build_scene_mesh, inversion_policy
         from .kdtree import KdTree
         from .render import render
-        from .validate import validate
+        from .validate import InvalidFrameError, InvertedMeshError, _field_name, validate
 
         sc = self.scene
         name = sc.name
@@ -101,35 +105,49 @@ class SceneRun:
             return
         # ---- frames
         # every frame of the animation is validated, the check frames are also rendered (a
-        # field may invert tets between check frames and undo it by t1); the points follow the
-        # animation's own frames, and a check time between two of them is advected from the
-        # frame before it
+        # field may invert tets between check frames and undo it by t1); the mesh follows the
+        # animation's own frames under its inversion policy, and a check time between two of
+        # them is advanced from the frame before it
         surf_idx = np.unique(mesh.surface_faces)
         min_ratio, min_sj, worst_agree, lost, cap = np.inf, np.inf, 1.0, 0, 0
         bad_frame = None
         agree_fail = None
         d_lo, d_hi = lo, hi
-        anim_pts, anim_t, n_valid, n_rendered = mesh.points, events[0], 0, 0
+        pol = inversion_policy(sc)
+        advect_fn = advect_frame_fn(sc)
+        anim_mesh, anim_t, n_valid, n_rendered = mesh, events[0], 0, 0
+        anim_surf = surf_idx  # the surfaces' vertices in anim_mesh (a rebuild renumbers them)
         n_anim = len(self.animation_times)
         for k, t in enumerate(events):
-            if in_anim[k] >= 0:
-                if t != anim_t:
-                    anim_pts = fields.advect(sc.field, anim_pts, anim_t, t)
-                    anim_t = t
-                pts = anim_pts
-                where = f"frame {in_anim[k]} of {n_anim}"
-            else:
-                pts = fields.advect(sc.field, anim_pts, anim_t, t)
-                where = f"check time {t:.6g}"
-            cur = mesh.with_points(pts)
+            where = (f"frame {in_anim[k]} of {n_anim}" if in_anim[k] >= 0
+                     else f"check time {t:.6g}")
+            try:
+                if t == anim_t:
+                    cur, rep, cur_surf = anim_mesh, validate(anim_mesh), anim_surf
+                else:
+                    step = pol.advance(anim_mesh, advect_fn, anim_t, t, field=sc.field,
+                                       frame=int(in_anim[k]) if in_anim[k] >= 0 else None)
+                    cur, rep = step.mesh, step.report
+                    cur_surf = np.unique(cur.surface_faces) if step.rebuilt else anim_surf
+                    if in_anim[k] >= 0:
+                        anim_mesh, anim_t, anim_surf = cur, t, cur_surf
+            except InvalidFrameError as exc:  # the policy could not recover
+                n_valid += 1
+                if isinstance(exc, InvertedMeshError):
+                    min_ratio = min(min_ratio, exc.report.min_volume_ratio)
+                    min_sj = min(min_sj, exc.report.min_scaled_jacobian)
+                # policy 'stop': the check's own message; otherwise the policy's, which says
+                # why retrying or rebuilding did not help
+                stopped = isinstance(exc, InvertedMeshError) and exc.cause == "deformation"
+                bad_frame = (where, t, exc.report if stopped else exc)
+                break
             n_valid += 1
-            rep = validate(cur)
             min_ratio = min(min_ratio, rep.min_volume_ratio)
             min_sj = min(min_sj, rep.min_scaled_jacobian)
-            if not rep.ok and bad_frame is None:
+            if not rep.ok:
                 bad_frame = (where, t, rep)
                 break
-            sp = pts[surf_idx]
+            sp = cur.points[cur_surf]
             if (sp <= d_lo).any() or (sp >= d_hi).any():
                 bad_frame = (where, t, "swept geometry leaves the domain")
                 break
@@ -149,7 +167,8 @@ class SceneRun:
             if (agree < MIN_AGREEMENT or res.lost or res.step_cap_hits) and agree_fail is None:
                 agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
         nums = {"frames_validated": n_valid, "frames_rendered": n_rendered,
-                "min_volume_ratio": float(min_ratio), "min_scaled_jacobian": float(min_sj)}
+                "min_volume_ratio": float(min_ratio), "min_scaled_jacobian": float(min_sj),
+                "policy": pol.mode, "substep_retries": pol.n_retries, "rebuilds": pol.n_rebuilds}
         if bad_frame is None:
             self.results["frames_valid"] = CheckResult(name, "frames_valid", True, numbers=nums)
         else:
@@ -157,9 +176,11 @@ class SceneRun:
             if isinstance(rep, str):
                 msg = (f"scene {name!r}, {where} (t={t:.4g}): {rep}. Enlarge scene.padding "
                        "or lower the field strength")
+            elif isinstance(rep, Exception):
+                msg = f"scene {name!r}, policy {pol.mode!r}: {rep}"  # it names the frame
             else:
                 msg = (f"scene {name!r}, {where} (t={t:.4g}), field "
-                       f"{type(sc.field).__name__}: {rep.n_inverted} inverted and "
+                       f"{_field_name(sc.field)}: {rep.n_inverted} inverted and "
                        f"{rep.n_degenerate} degenerate tets of {rep.n_tets} "
                        f"(min volume ratio {rep.min_volume_ratio:.3g}). Lower the field strength, "
                        "use more frames (smaller steps), refine the mesh, or set "
@@ -188,9 +209,15 @@ class SceneRun:
                                                      message="the scene declares no reversible "
                                                              "field (reversible_tolerance=None)")
             return
+        if pol.n_rebuilds:
+            self.results["reversible"] = CheckResult(
+                name, "reversible", True, skipped=True,
+                message=f"not checked: policy 'rebuild' replaced the mesh {pol.n_rebuilds} "
+                        "time(s), so its surface vertices no longer follow the field from t0")
+            return
         diag = float(np.linalg.norm(hi - lo))
-        end = (anim_pts if anim_t == sc.t1
-               else fields.advect(sc.field, anim_pts, anim_t, float(sc.t1)))
+        end = (anim_mesh.points if anim_t == sc.t1
+               else fields.advect(sc.field, anim_mesh.points, anim_t, float(sc.t1)))
         err = float(np.abs(end[surf_idx] - mesh.points[surf_idx]).max() / diag)
         ok = err <= tol
         self.results["reversible"] = CheckResult(

@@ -490,9 +490,15 @@ class FrameStep:
 
 
 def _field_name(field) -> str | None:
+    """How messages name a field: its ``name``, else its repr when short and informative (such
+    as ``Field(5*twist)`` for a combined or modulated field), else its type's name."""
     if field is None or isinstance(field, str):
         return field
-    return getattr(field, "name", None) or type(field).__name__
+    name = getattr(field, "name", None)
+    if name:
+        return str(name)
+    r = repr(field)
+    return r if len(r) <= 80 and not r.startswith("<") else type(field).__name__
 
 
 class InversionPolicy:

@@ -109,6 +109,44 @@ def test_frames_between_check_frames_are_validated():
     assert not res["walk_matches_kdtree"].ok and "not run" in res["walk_matches_kdtree"].message
 
 
+def _inverting_scene(policy):
+    """test_frames_between_check_frames_are_validated's scene under an inversion policy."""
+    import fields
+
+    import deformtet as dt
+
+    twist = fields.Twist(axis=(0, 1, 0), radius=0.8, strength=5.0)
+    return dt.Scene(name="inverts_and_returns", surfaces=["elephant.off"],
+                    field=twist.modulated(fields.TimeReversal(period=1.0)),
+                    camera=((0.4, 0.3, 1.2), (0, 0, 0)), frames=20, build={"backend": "tetgen"},
+                    reversible_tolerance=1e-6, check_frames=2, check_size=16, policy=policy)
+
+
+def test_checks_apply_the_scenes_inversion_policy():
+    """The checks advance the frames as the animation does, under scene.policy: 'substep'
+    retries with smaller steps, then fails with the policy's own diagnosis; 'rebuild'
+    re-tetrahedralizes where tets would invert, so every frame is valid and rendered frames
+    still match the kd-tree, and the reversible check says why it cannot apply."""
+    from deformtet.check import check_scene
+
+    res = {r.check: r for r in check_scene(_inverting_scene("substep"))}
+    fv = res["frames_valid"]
+    assert not fv.ok and fv.numbers["policy"] == "substep"
+    assert fv.numbers["substep_retries"] >= 1 and fv.numbers["rebuilds"] == 0
+    assert fv.numbers["first_bad"].startswith("frame ") and fv.numbers["min_volume_ratio"] < 0
+    assert "policy 'substep'" in fv.message and "substeps" in fv.message
+    assert "Field(5*twist)" in fv.message  # the field named by its terms, not its type
+
+    res = {r.check: r for r in check_scene(_inverting_scene("rebuild"))}
+    fv = res["frames_valid"]
+    assert fv.ok, fv.message
+    assert fv.numbers["rebuilds"] >= 1 and fv.numbers["frames_validated"] == 20
+    assert fv.numbers["frames_rendered"] == 2 and fv.numbers["min_volume_ratio"] > 0
+    assert res["walk_matches_kdtree"].ok, res["walk_matches_kdtree"].message
+    rv = res["reversible"]
+    assert rv.skipped and "replaced the mesh" in rv.message
+
+
 def test_check_frame_times_follow_the_animation():
     """The times a scene check visits: the animation's frames in its own order (t1 < t0 runs
     backwards), check frames snapped onto the animation's frames they equal up to rounding."""
