@@ -113,3 +113,75 @@ def test_view_screenshot_off_screen(tmp_path):
     img = iio.imread(png)
     assert img.ndim == 3 and img.shape[0] > 100
     assert img.reshape(-1, img.shape[2]).std(axis=0).max() > 5  # not a blank image
+
+
+
+_WARM_UP_PROBE = """
+import json, sys
+
+import deformtet as dt
+import fields
+
+an = sys.modules["deformtet.animate"]  # (the package exports the function animate too)
+
+
+def compiled():
+    out = {}
+    for mod_name, mod in list(sys.modules.items()):
+        if mod_name.split(".")[0] in ("deformtet", "fields"):
+            for name, obj in list(vars(mod).items()):
+                if hasattr(obj, "py_func") and hasattr(obj, "signatures"):
+                    out[mod_name + "." + name] = len(obj.signatures)
+    return out
+
+
+seen = {"new": {}}
+warm_up, save_state = an._warm_up, an._save_state
+
+
+def spy_warm_up(*a, **k):
+    warm_up(*a, **k)
+    seen["base"] = compiled()
+
+
+def spy_save_state(path, points, next_frame):
+    now = compiled()
+    seen["new"][next_frame - 1] = sorted(k for k, n in now.items() if n > seen["base"].get(k, 0))
+    save_state(path, points, next_frame)
+
+
+an._warm_up, an._save_state = spy_warm_up, spy_save_state
+scene = dt.Scene(name="tiny_twist", surfaces=["elephant.off"],
+                 field=fields.Twist(axis=(0, 1, 0), radius=0.8, strength=0.4).modulated(
+                     fields.TimeReversal(period=1.0)),
+                 camera=((0.4, 0.3, 1.2), (0.0, 0.0, 0.0)), frames=4, width=48, height=48,
+                 build={"backend": "tetgen"})
+res = an.animate(scene, sys.argv[1], progress=False, gif=False)
+print(json.dumps({"rendered": res.rendered, "n_dispatchers": len(seen["base"]),
+                  "new": seen["new"]}))
+"""
+
+
+def test_warm_up_compiles_every_kernel_a_frame_uses(tmp_path):
+    """Compilation is excluded from the timings: after the animation's warm-up, no frame
+    (deform, validate, walk render, kd-tree and Embree rebuild and render) compiles a kernel
+    specialisation, or loads one from numba's cache, that the warm-up did not.  In a fresh
+    interpreter: earlier tests of this session would have compiled them already."""
+    import subprocess
+    import sys
+
+    import os
+    from pathlib import Path
+
+    script = tmp_path / "probe.py"
+    script.write_text(_WARM_UP_PROBE)
+    roots = {str(Path(m.__file__).resolve().parents[1]) for m in (dt, fields)}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [*sorted(roots), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    run = subprocess.run([sys.executable, str(script), str(tmp_path / "anim")],
+                         capture_output=True, text=True, timeout=600, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    assert got["rendered"] == [0, 1, 2, 3] and sorted(got["new"]) == ["0", "1", "2", "3"]
+    assert got["n_dispatchers"] > 20  # the kernels were found
+    assert all(not v for v in got["new"].values()), got["new"]
