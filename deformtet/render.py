@@ -419,9 +419,12 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         start = np.full(n, eye_l[0], dtype=np.int64)
         cov = None
         active = None
+        # an eye inside its tet, clear of its faces by far more than any rounding, lies on no
+        # constrained face: no camera ray hits a surface at its origin (nothing to continue)
+        clear = _trace._eye_clear_of_its_tet(topo, pts64, eye_l[0], camera.eye, used)
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
-            cmask = _trace._frame_coverage(topo, mesh, pts64, eye_l[0], camera, used)
+            cmask = _trace._frame_coverage(topo, mesh, pts64, eye_l[0], camera, used, clear)
             if cmask is not None:
                 cov = cmask[order]  # in the rays' (tile) order
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))
@@ -438,7 +441,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, cull=cull, prefix=prefix, coverage=cov,
+            dirs, start, np.full(n, np.inf), cap, pass_origin=not clear, cull=cull,
+            prefix=prefix, coverage=cov,
             hull=None if cov is None else False)  # the coverage cull subsumes the k-DOP's
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed

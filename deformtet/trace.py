@@ -523,12 +523,13 @@ def _camera_coverage(points, faces, camera, precision, modes=None):
     return out
 
 
-def _frame_coverage(topo, mesh, pts64, eye_tet, camera, precision):
+def _frame_coverage(topo, mesh, pts64, eye_tet, camera, precision, clear=None):
     """``render``'s coverage mask of a frame (or None): the triangles a walk from the eye cannot
     reach first are left out when no walk can start outside the eye's tet (an eye clear of its
-    tet's faces, ``_eye_clear_of_its_tet``)."""
-    modes = (topo.coverage_modes(mesh, eye_tet)
-             if _eye_clear_of_its_tet(topo, pts64, eye_tet, camera.eye, precision) else None)
+    tet's faces, ``_eye_clear_of_its_tet``; clear: its value, when known)."""
+    if clear is None:
+        clear = _eye_clear_of_its_tet(topo, pts64, eye_tet, camera.eye, precision)
+    modes = topo.coverage_modes(mesh, eye_tet) if clear else None
     return _camera_coverage(mesh.points, mesh.surface_faces, camera, precision, modes)
 
 
