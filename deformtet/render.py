@@ -102,12 +102,10 @@ def _shade_to_pixels(order, face, normals, ldir, lit, visible, mesh, light, t, s
 
 
 @functools.lru_cache(maxsize=8)
-def _tile_corner_rays(height: int, width: int) -> np.ndarray:
-    """(nt, 4) int64: the positions in tile order (:func:`tile_order`) of each prefix tile's
-    corner pixels (``_tile_corners(height, width, PREFIX_TILE)``).  Read-only, cached."""
-    inv = np.empty(height * width, np.int64)
-    inv[tile_order(height, width)] = np.arange(height * width)
-    out = inv[_tile_corners(height, width, PREFIX_TILE)]
+def _corner_rows(n_tiles: int) -> np.ndarray:
+    """(n_tiles, 4) int64 0, 1, ..., 4 n_tiles - 1: the rows of the tiles' corner directions
+    when they are made in ``_tile_corners`` order.  Read-only, cached."""
+    out = np.arange(4 * n_tiles, dtype=np.int64).reshape(n_tiles, 4)
     out.flags.writeable = False
     return out
 
@@ -435,8 +433,12 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         if used == "float64" and tile_prefix:
             # the tets every ray of a tile walks in common, certified once per tile
             t0 = time.perf_counter()
-            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0], dirs,
-                                          _tile_corner_rays(h, w), w, PREFIX_TILE, cull,
+            # the tiles' corner rays made directly (the same values as their rows of dirs,
+            # which a gather would read from scattered cache lines)
+            corners = _tile_corners(h, w, PREFIX_TILE)
+            prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0],
+                                          camera.directions(corners.reshape(-1)),
+                                          _corner_rows(len(corners)), w, PREFIX_TILE, cull,
                                           tiles=_prefix_tile_of_ray(h, w), active=active)
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
