@@ -237,6 +237,10 @@ def as_rays(origins, directions, t_max=None):
     """
     o = np.ascontiguousarray(origins, dtype=np.float64)
     d = np.ascontiguousarray(directions, dtype=np.float64)
+    # a read-only view that is already contiguous (one ray of a camera's broadcast origins) is
+    # returned as it is; the kernels take writable arrays
+    o = o if o.flags.writeable else o.copy()
+    d = d if d.flags.writeable else d.copy()
     if o.ndim != 2 or o.shape[1] != 3:
         raise ValueError(f"origins must have shape (r, 3), got {o.shape}; reshape to (-1, 3)")
     if d.shape != o.shape:

@@ -74,10 +74,9 @@ def light_directions(hitp, light, ldir, dist):
 
 
 def encode_thresholds(gamma):
-    """(256,) float64: T[k] = ((k + 0.5) / 255) ** gamma for k < 255, the linear values at which
-    the 8-bit gamma encoding round(255 v ** (1 / gamma)) steps from k to k + 1; T[255] = inf
-    (a power-of-two table for :func:`_encode`'s search)."""
-    return np.append(((np.arange(255) + 0.5) / 255.0) ** float(gamma), np.inf)
+    """(255,) float64: T[k] = ((k + 0.5) / 255) ** gamma, the linear values at which the 8-bit
+    gamma encoding round(255 v ** (1 / gamma)) steps from k to k + 1."""
+    return ((np.arange(255) + 0.5) / 255.0) ** float(gamma)
 
 
 @nb.njit(cache=True)
@@ -88,7 +87,7 @@ def _encode(v, thr):
     direct formula except within rounding of a threshold."""
     lo = 0  # thr[:lo] <= v
     step = 128
-    while step > 0:  # constant trip count: unrolled
+    while step > 0:  # constant trip count: unrolled; reads thr[0..254] (lo + step <= 255)
         lo += step * np.int64(v >= thr[lo + step - 1])
         step >>= 1
     return np.uint8(lo)

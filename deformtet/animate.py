@@ -318,14 +318,14 @@ def inversion_policy(scene, policy: str | None = None):
 
 def advect_frame_fn(scene, timer=None):
     """``advect_fn(points, t0, t1, n_substeps)`` for :meth:`InversionPolicy.advance`: the
-    scene's field over one frame, with ``n_substeps`` > 1 capping the step at (t1 - t0) /
-    n_substeps.  timer: a dict that accumulates ``"s"`` (seconds) and ``"steps"``."""
+    scene's field over one frame, with ``n_substeps`` > 1 capping the step at |t1 - t0| /
+    n_substeps (an animation may run backwards).  timer: a dict that accumulates ``"s"`` (seconds) and ``"steps"``."""
     import fields
 
     def advect_fn(p, a, b, n_sub):
         t_start = time.perf_counter()
         res = fields.advect(scene.field, p, a, b, return_info=True,
-                            max_step=(b - a) / n_sub if n_sub > 1 else None)
+                            max_step=abs(b - a) / n_sub if n_sub > 1 else None)
         if timer is not None:
             timer["s"] = timer.get("s", 0.0) + time.perf_counter() - t_start
             timer["steps"] = timer.get("steps", 0) + res.n_steps

@@ -151,8 +151,12 @@ class Camera:
             d = np.empty((self.width * self.height, 3))
             _sk.pinhole_directions(fwd, right, up, x, y, d)
             return d
-        px = np.ascontiguousarray(pixels, dtype=np.int64)
-        if px.ndim != 1 or (len(px) and (px.min() < 0 or px.max() >= self.width * self.height)):
+        px = np.asarray(pixels)
+        if px.dtype.kind not in "iu" or px.ndim != 1:
+            raise ValueError(f"pixels must be a 1D array of integer pixel indices (row-major), "
+                             f"got dtype {px.dtype} and shape {px.shape}")
+        px = np.ascontiguousarray(px, dtype=np.int64)
+        if len(px) and (px.min() < 0 or px.max() >= self.width * self.height):
             raise ValueError(f"pixels must be a 1D array of indices below "
                              f"{self.width * self.height} (row-major pixels of this camera)")
         d = np.empty((len(px), 3))

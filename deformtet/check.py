@@ -113,7 +113,8 @@ class SceneRun:
         bad_frame = None
         agree_fail = None
         d_lo, d_hi = lo, hi
-        pol = inversion_policy(sc)
+        pol = inversion_policy(sc)  # the animation's frames
+        pol_extra = inversion_policy(sc)  # check times between them (counted apart)
         advect_fn = advect_frame_fn(sc)
         anim_mesh, anim_t, n_valid, n_rendered = mesh, events[0], 0, 0
         anim_surf = surf_idx  # the surfaces' vertices in anim_mesh (a rebuild renumbers them)
@@ -125,7 +126,8 @@ class SceneRun:
                 if t == anim_t:
                     cur, rep, cur_surf = anim_mesh, validate(anim_mesh), anim_surf
                 else:
-                    step = pol.advance(anim_mesh, advect_fn, anim_t, t, field=sc.field,
+                    use = pol if in_anim[k] >= 0 else pol_extra
+                    step = use.advance(anim_mesh, advect_fn, anim_t, t, field=sc.field,
                                        frame=int(in_anim[k]) if in_anim[k] >= 0 else None)
                     cur, rep = step.mesh, step.report
                     cur_surf = np.unique(cur.surface_faces) if step.rebuilt else anim_surf
@@ -168,7 +170,9 @@ class SceneRun:
                 agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
         nums = {"frames_validated": n_valid, "frames_rendered": n_rendered,
                 "min_volume_ratio": float(min_ratio), "min_scaled_jacobian": float(min_sj),
-                "policy": pol.mode, "substep_retries": pol.n_retries, "rebuilds": pol.n_rebuilds}
+                "policy": pol.mode, "substep_retries": pol.n_retries, "rebuilds": pol.n_rebuilds,
+                "check_time_retries": pol_extra.n_retries,
+                "check_time_rebuilds": pol_extra.n_rebuilds}
         if bad_frame is None:
             self.results["frames_valid"] = CheckResult(name, "frames_valid", True, numbers=nums)
         else:
@@ -209,7 +213,7 @@ class SceneRun:
                                                      message="the scene declares no reversible "
                                                              "field (reversible_tolerance=None)")
             return
-        if pol.n_rebuilds:
+        if pol.n_rebuilds:  # an animation frame's mesh was replaced
             self.results["reversible"] = CheckResult(
                 name, "reversible", True, skipped=True,
                 message=f"not checked: policy 'rebuild' replaced the mesh {pol.n_rebuilds} "

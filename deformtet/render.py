@@ -418,7 +418,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         cov = None
         active = None
         # an eye inside its tet, clear of its faces by far more than any rounding, lies on no
-        # constrained face: no camera ray hits a surface at its origin (nothing to continue)
+        # constrained face: no float64 camera ray hits a surface at its origin (nothing to
+        # continue; the float32 walk's rounded eye may lie exactly in a triangle's plane, and
+        # the continuation runs for it)
         clear = _trace._eye_clear_of_its_tet(topo, pts64, eye_l[0], camera.eye, used)
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
@@ -443,7 +445,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, pass_origin=not clear, cull=cull,
+            dirs, start, np.full(n, np.inf), cap, pass_origin=not (clear and used == "float64"),
+            cull=cull,
             prefix=prefix, coverage=cov,
             hull=None if cov is None else False)  # the coverage cull subsumes the k-DOP's
         counters["float32_retried"] = retried

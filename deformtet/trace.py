@@ -438,9 +438,11 @@ _UNIT_ROUNDOFF = {"float64": 2.0**-53, "float32": 2.0**-24}
 
 def _eye_clear_of_its_tet(topo, pts64, eye_tet, eye, precision) -> bool:
     """Whether the eye lies inside its tet (layout id) farther from every face than 16 times the
-    coverage slack: then every camera ray starts in that tet without a start search and no
-    origin-on-surface continuation happens, so every walk reaches its first constrained face
-    from a tet of the eye's component, which the coverage modes assume."""
+    coverage slack: then every camera ray starts in that tet without a start search, so every
+    walk reaches its first constrained face from a tet of the eye's component, which the
+    coverage modes assume.  The eye then lies on no constrained face, so no float64 camera ray
+    hits a surface at its origin and ``render`` skips that continuation (the float32 walk's
+    rounded eye may lie exactly in a triangle's plane, and it is run for it)."""
     v = np.asarray(pts64, dtype=np.float64)[topo.rec[eye_tet, :4].astype(np.int64)]
     e = np.asarray(eye, dtype=np.float64)
     tol = 16.0 * COVERAGE_SLACK * _UNIT_ROUNDOFF[precision] * 2.0 * max(

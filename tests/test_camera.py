@@ -88,6 +88,7 @@ def test_directions_of_chosen_pixels_are_the_same_rows():
         got = cam.directions(px)
         assert got.shape == (len(px), 3)
         assert np.array_equal(got, full[px])
-    for bad in (np.array([23 * 17]), np.array([-1]), np.zeros((2, 2), np.int64)):
+    for bad in (np.array([23 * 17]), np.array([-1]), np.zeros((2, 2), np.int64),
+                np.array([2.9]), np.ones(23 * 17, bool)):
         with pytest.raises(ValueError, match="pixels must be"):
             cam.directions(bad)

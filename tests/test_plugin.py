@@ -109,8 +109,9 @@ def test_frames_between_check_frames_are_validated():
     assert not res["walk_matches_kdtree"].ok and "not run" in res["walk_matches_kdtree"].message
 
 
-def _inverting_scene(policy):
-    """test_frames_between_check_frames_are_validated's scene under an inversion policy."""
+def _inverting_scene(policy, backwards=False):
+    """test_frames_between_check_frames_are_validated's scene under an inversion policy (from
+    t = 1 back to 0 with backwards)."""
     import fields
 
     import deformtet as dt
@@ -119,7 +120,8 @@ def _inverting_scene(policy):
     return dt.Scene(name="inverts_and_returns", surfaces=["elephant.off"],
                     field=twist.modulated(fields.TimeReversal(period=1.0)),
                     camera=((0.4, 0.3, 1.2), (0, 0, 0)), frames=20, build={"backend": "tetgen"},
-                    reversible_tolerance=1e-6, check_frames=2, check_size=16, policy=policy)
+                    reversible_tolerance=1e-6, check_frames=2, check_size=16, policy=policy,
+                    t0=1.0 if backwards else 0.0, t1=0.0 if backwards else 1.0)
 
 
 def test_checks_apply_the_scenes_inversion_policy():
@@ -129,18 +131,21 @@ def test_checks_apply_the_scenes_inversion_policy():
     still match the kd-tree, and the reversible check says why it cannot apply."""
     from deformtet.check import check_scene
 
-    res = {r.check: r for r in check_scene(_inverting_scene("substep"))}
-    fv = res["frames_valid"]
-    assert not fv.ok and fv.numbers["policy"] == "substep"
-    assert fv.numbers["substep_retries"] >= 1 and fv.numbers["rebuilds"] == 0
-    assert fv.numbers["first_bad"].startswith("frame ") and fv.numbers["min_volume_ratio"] < 0
-    assert "policy 'substep'" in fv.message and "substeps" in fv.message
-    assert "Field(5*twist)" in fv.message  # the field named by its terms, not its type
+    for backwards in (False, True):  # substeps of a backwards frame step backwards too
+        res = {r.check: r for r in check_scene(_inverting_scene("substep", backwards))}
+        fv = res["frames_valid"]
+        assert not fv.ok and fv.numbers["policy"] == "substep"
+        assert fv.numbers["substep_retries"] >= 1 and fv.numbers["rebuilds"] == 0
+        assert fv.numbers["first_bad"].startswith("frame ")
+        assert fv.numbers["min_volume_ratio"] < 0
+        assert "policy 'substep'" in fv.message and "substeps" in fv.message
+        assert "Field(5*twist)" in fv.message  # the field named by its terms, not its type
 
     res = {r.check: r for r in check_scene(_inverting_scene("rebuild"))}
     fv = res["frames_valid"]
     assert fv.ok, fv.message
     assert fv.numbers["rebuilds"] >= 1 and fv.numbers["frames_validated"] == 20
+    assert fv.numbers["check_time_rebuilds"] == 0  # both check times are animation frames
     assert fv.numbers["frames_rendered"] == 2 and fv.numbers["min_volume_ratio"] > 0
     assert res["walk_matches_kdtree"].ok, res["walk_matches_kdtree"].message
     rv = res["reversible"]

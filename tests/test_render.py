@@ -186,6 +186,21 @@ def test_accelerator_counters_become_steps(scene):
     assert plain.cost is None and (plain.steps == -1).all()
 
 
+def test_one_pixel_camera_with_every_renderer(scene):
+    """A 1 x 1 camera: its single broadcast origin row is a read-only view that is already
+    contiguous; the kd-tree's ray checks must still hand the kernels writable arrays."""
+    from deformtet.camera import Camera
+    from deformtet.kdtree import KdTree
+
+    cam = Camera(CAM.eye, (0.0, 0.0, 0.0), fov_deg=30, width=1, height=1)
+    kd = KdTree.build(scene.points, scene.surface_faces)
+    w = render(scene, cam, light=LIGHT)
+    k = render(scene, cam, light=LIGHT, accelerator=kd)
+    assert w.face.shape == k.face.shape == (1, 1)
+    assert w.face[0, 0] >= 0 and w.face[0, 0] == k.face[0, 0]
+    np.testing.assert_allclose(w.depth, k.depth, rtol=1e-9)
+
+
 def test_bad_input(scene):
     with pytest.raises(ValueError, match="outside the tetrahedralized domain"):
         render(scene, Camera([0, 0, 3.0], [0, 0, 0], width=4, height=4))
