@@ -445,7 +445,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
-            dirs, start, np.full(n, np.inf), cap, pass_origin=not (clear and used == "float64"),
+            dirs, start, _trace._constant_rays(n, np.inf, np.float64), cap,
+            pass_origin=not (clear and used == "float64"),
             cull=cull,
             prefix=prefix, coverage=cov,
             hull=None if cov is None else False)  # the coverage cull subsumes the k-DOP's

@@ -398,6 +398,8 @@ def kdop_bounds(topo, pts, precision, origins) -> np.ndarray:
 
 
 _NO_KDOP = np.empty(0, np.float64)
+#: constant per-ray inputs of the kernels, kept across calls (``_constant_rays``)
+_CONSTANT_RAYS: dict = {}
 _NO_COVERAGE = np.empty(0, np.uint8)
 _NO_COVERAGE_MODES = np.empty(0, np.int8)
 _NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64), np.empty(0, np.int64))
@@ -546,6 +548,19 @@ def tiles_covered(mask, height, width, tile):
     return out
 
 
+def _constant_rays(n, value, dtype):
+    """(n,) array of ``value`` (value "iota": 0, 1, ..., n - 1): a view of a buffer kept across
+    calls (filling a new one per trace cost about 0.25 ms per 2 MB array, once per input and
+    frame).  Private and never written: only the kernels read it (they take writable arrays)."""
+    key = (value, np.dtype(dtype).str)
+    buf = _CONSTANT_RAYS.get(key)
+    if buf is None or len(buf) < n:
+        m = max(n, 2 * (0 if buf is None else len(buf)))
+        buf = (np.arange(m, dtype=dtype) if value == "iota" else np.full(m, value, dtype=dtype))
+        _CONSTANT_RAYS[key] = buf
+    return buf[:n]
+
+
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
                     ignore_tri=None, seq=None, cull=None, hull=None, prefix=None, coverage=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared; float64 rays with one origin are
@@ -560,7 +575,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     unwritten (they are read for hits only)."""
     n = len(dirs)
     if seq is None:
-        seq = np.arange(n, dtype=np.int64)
+        seq = _constant_rays(n, "iota", np.int64)
     elif len(seq) != n:  # the kernel reads seq[0:n] unchecked
         raise ValueError(f"seq must be a permutation of the {n} rays, got {len(seq)} entries")
     if cull is False:
@@ -574,9 +589,9 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     elif cull is False:
         cull = _no_cull(topo)
     if start_face is None:
-        start_face = np.full(n, -1, np.int8)
+        start_face = _constant_rays(n, -1, np.int8)
     if ignore_tri is None:
-        ignore_tri = np.full(n, -1, np.int64)
+        ignore_tri = _constant_rays(n, -1, np.int64)
     out_t = np.empty(n, np.float64)
     out_face = np.empty(n, np.int64)
     out_steps = np.empty(n, np.int32)
