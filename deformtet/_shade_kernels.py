@@ -59,8 +59,8 @@ def facing_normals(points, faces, face, dirs, out):
 
 @nb.njit(cache=True)
 def _toward(light, p, i, ldir, dist, k):
-    """ldir[k], dist[k]: unit direction and distance from point p[i] to the light (0, 0 when
-    the point is the light or not finite)."""
+    """ldir[k], dist[k]: unit direction and distance from point p[i] to the light (direction 0
+    when the point is the light or NaN)."""
     ldir[k, 0], ldir[k, 1], ldir[k, 2], dist[k] = _unit(light[0] - p[i, 0], light[1] - p[i, 1],
                                                         light[2] - p[i, 2])
 
@@ -190,7 +190,7 @@ def _bary_point(bary, vid, pts, i, c):
 
 @nb.njit(cache=True, inline="always")
 def _unit(vx, vy, vz):
-    """(v / |v|, |v|), with 0 for the direction when v = 0 or is not finite."""
+    """(v / |v|, |v|), with 0 for the direction when v = 0 or NaN (a miss's hit point)."""
     d = math.sqrt(vx * vx + vy * vy + vz * vz)
     if d > 0.0:
         return vx / d, vy / d, vz / d, d
