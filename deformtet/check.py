@@ -271,6 +271,6 @@ def format_table(results) -> str:
         nums = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                          for k, v in r.numbers.items())
         lines.append(f"{r.scene:<22}{r.check:<22}{status:<8}{nums}")
-        if r.message and not r.ok:
+        if r.message and (r.skipped or not r.ok):  # why it failed, or why it was skipped
             lines.append(f"{'':<52}{r.message}")
     return "\n".join(lines)

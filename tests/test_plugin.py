@@ -168,3 +168,19 @@ def test_check_frame_times_follow_the_animation():
     times, in_anim, rendered = _frame_events(np.linspace(1.0, 0.0, 5), np.array([1.0, 0.1]))
     np.testing.assert_allclose(times, [1.0, 0.75, 0.5, 0.25, 0.1, 0.0])  # backwards
     assert in_anim.tolist() == [0, 1, 2, 3, -1, 4] and rendered.tolist() == [0, -1, -1, -1, 1, -1]
+
+
+def test_check_table_says_why_a_check_failed_or_was_skipped():
+    """``deformtet check``'s table: a failure's and a skip's message are printed under their row,
+    an ok check's row stands alone."""
+    from deformtet.check import CheckResult, format_table
+
+    rows = [CheckResult("s", "build", True, message="unused", numbers={"n_tets": 10}),
+            CheckResult("s", "reversible", True, skipped=True, message="declares no field"),
+            CheckResult("s", "frames_valid", False, message="tet 3 inverted at frame 2")]
+    lines = format_table(rows).splitlines()
+    assert len(lines) == 1 + 3 + 2
+    assert lines[1].split()[:3] == ["s", "build", "ok"] and "n_tets=10" in lines[1]
+    assert "unused" not in "\n".join(lines)
+    assert lines[2].split()[2] == "skip" and lines[3].strip() == "declares no field"
+    assert lines[4].split()[2] == "FAIL" and lines[5].strip() == "tet 3 inverted at frame 2"
