@@ -2,9 +2,10 @@
 environment.
 
 A detailed model (the 52k-triangle Armadillo, scaled to a 2-unit box) stands at the centre of a
-stadium 100 units across built from a few hundred large triangles: a floor slab and a ring of
-stands (a 24-sided annulus), merged into one closed solid so that TetGen meshes the scene
-exactly. Only the model deforms (a compact twist); the stadium stays fixed.
+stadium 100 units across built from under 700 triangles, most of them large: a floor slab and a
+ring of stands (a 24-sided annulus), merged into one closed solid so that TetGen meshes the scene
+exactly. The floor inside the stands is graded, in rings at halving radii, from the stands'
+50-unit triangles down to the model's size (see :func:`stadium_solid` for why). Only the model deforms (a compact twist); the stadium stays fixed.
 With a quality tetrahedralization, rays that pass far from the model should cost as few tets as
 without it: traversal cost depends on local, not global, geometric complexity.
 
@@ -26,6 +27,11 @@ import deformtet as dt
 import fields
 
 
+#: Rings of floor vertices inside the stands, at halving radii (50 / 2 down to 50 / 1024, below
+#: the model's triangle size): see :func:`stadium_solid`.
+FLOOR_RINGS = 10
+
+
 def stadium(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sections=24):
     """Low-polygon stadium: a floor slab and an annular ring of stands (closed meshes)."""
     slab = trimesh.creation.box(extents=(2.6 * radius, floor, 2.6 * radius))
@@ -37,13 +43,22 @@ def stadium(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sections=
     return [slab, ring]
 
 
-def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sections=24):
+def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sections=24,
+                  floor_rings=FLOOR_RINGS):
     """The floor slab and ring of stands of :func:`stadium` as ONE closed surface (their union).
 
     The ring's footprint is cut out of the slab's top face, so no two faces overlap and TetGen
     accepts the surface. The vertices are those of :func:`stadium` (ring vertices at multiples of
-    ``360 / sections`` degrees) plus one at the floor's centre; ``sections`` must be a multiple
-    of 8 so that the slab's corners lie on the diagonals through ring vertices.
+    ``360 / sections`` degrees) plus ``floor_rings`` rings on the floor inside the stands, at
+    ``radius / 2, radius / 4, ...``, and one at the floor's centre; ``sections`` must be a
+    multiple of 8 so that the slab's corners lie on the diagonals through ring vertices.
+
+    Why the floor is graded (``FLOOR_RINGS``): the model stands just above the floor's centre,
+    and TetGen (``-Y``) puts no Steiner point on a constrained face, so one floor triangle 50
+    units long stays one tet face however small the model's triangles above it are. Tets then
+    fan out from the model's feet across the whole floor (the flattest had a scaled Jacobian of
+    3e-9), and rays crossing the stadium far from the model paid for them: 2.0-3.2x the tets of
+    the stadium alone, against 0.9-1.2x with the graded floor (``deformtet.study.local``).
 
     Returns
     -------
@@ -52,6 +67,9 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     """
     if sections % 8 or sections < 8:
         raise ValueError(f"sections must be a positive multiple of 8, got {sections}")
+    if int(floor_rings) != floor_rings or floor_rings < 0:
+        raise ValueError(f"floor_rings must be a whole number >= 0, got {floor_rings}")
+    floor_rings = int(floor_rings)
     half = 1.3 * radius
     r_out = radius + ring_width
     if r_out >= half:
@@ -67,12 +85,19 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     corners = np.array([[half, 0, half], [-half, 0, half], [-half, 0, -half], [half, 0, -half]])
     blocks = [ring(radius, y_top), ring(radius, y_ring), ring(r_out, y_top), ring(r_out, y_ring),
               corners + [0, y_top, 0], corners + [0, y_bot, 0], np.array([[0.0, y_top, 0.0]])]
+    radii = [radius * 0.5 ** (r + 1) for r in range(floor_rings)]
+    blocks += [ring(r, y) for y in (y_top, y_bot) for r in radii]
+    blocks += [ring(radius, y_bot), ring(r_out, y_bot), np.array([[0.0, y_bot, 0.0]])]
     first = np.cumsum([0] + [len(b) for b in blocks])
 
     def index(block):
         return lambda k: int(first[block] + k)
 
     I0, I1, O0, O1, ST, SB, C = (index(b) for b in range(7))
+    nr = floor_rings
+    top = [I0] + [index(7 + r) for r in range(nr)]  # the floor's rings, outermost first
+    bottom = [index(7 + 2 * nr)] + [index(7 + nr + r) for r in range(nr)]  # their mirror images
+    I0b, O0b, Cb = index(7 + 2 * nr), index(8 + 2 * nr), index(9 + 2 * nr)
     n = sections
     faces = []
 
@@ -81,7 +106,11 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
 
     for k in range(n):
         j = (k + 1) % n
-        faces.append((C(0), I0(j), I0(k)))                # floor inside the ring
+        for rings, centre in ((top, C), (bottom, Cb)):    # floor inside the ring: annuli
+            for outer, inner in zip(rings[:-1], rings[1:]):
+                faces.extend([(inner(k), outer(j), outer(k)), (inner(k), inner(j), outer(j))])
+            faces.append((centre(0), rings[-1](j), rings[-1](k)))  # and a fan at the centre
+        quad(I0b(k), I0b(j), O0b(j), O0b(k))              # the slab's bottom under the stands
         quad(I0(k), I0(j), I1(j), I1(k))                  # inner wall
         quad(I1(k), I1(j), O1(j), O1(k))                  # top of the stands
         quad(O0(j), O0(k), O1(k), O1(j))                  # outer wall
@@ -89,13 +118,13 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     for c in range(4):                                    # floor between the ring and the edge
         a = n // 8 + c * q                                # ring vertex on corner c's diagonal
         c1 = (c + 1) % 4
-        for i in range(q // 2):
-            faces.append((ST(c), O0((a + i) % n), O0((a + i + 1) % n)))
-        for i in range(q // 2, q):
-            faces.append((ST(c1), O0((a + i) % n), O0((a + i + 1) % n)))
-        faces.append((ST(c), O0((a + q // 2) % n), ST(c1)))
+        for S, O in ((ST, O0), (SB, O0b)):                # top, and its mirror image below
+            for i in range(q // 2):
+                faces.append((S(c), O((a + i) % n), O((a + i + 1) % n)))
+            for i in range(q // 2, q):
+                faces.append((S(c1), O((a + i) % n), O((a + i + 1) % n)))
+            faces.append((S(c), O((a + q // 2) % n), S(c1)))
         quad(ST(c), ST(c1), SB(c1), SB(c))                # slab side
-    quad(SB(0), SB(1), SB(2), SB(3))                      # slab bottom
     mesh = trimesh.Trimesh(np.concatenate(blocks), np.asarray(faces), process=False)
     trimesh.repair.fix_normals(mesh)
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
@@ -151,7 +180,8 @@ def scene(model_scale=None, with_model=True) -> dt.Scene:
     surfs = surfaces(scale, with_model)
     # the blend from full twist to none spans 0.6 to 1.6 model units: with 1.1 to 1.6 the shell
     # was thinner than the stadium's coarse tets around the model and one of them inverted at
-    # frame 2 of 24; with 0.6 the minimum volume ratio stays 0.44 over the 24 frames
+    # frame 2 of 24; with 0.6 the minimum volume ratio stays 0.53 over the 24 frames (0.44
+    # before the floor was graded)
     twist = fields.Twist(axis=(0, 1, 0), center=(0.0, scale, 0.0), radius=1.6 * scale,
                          inner_radius=0.6 * scale, strength=1.0)
     return dt.Scene(

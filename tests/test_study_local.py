@@ -98,20 +98,24 @@ def test_far_rays_cost_about_the_same_with_and_without_the_model(tiny):
             continue
         assert r["model"] == "with"
         if r["rays"] == "far":
-            # the same rays: a few extra tets at most, nothing like the model's own cost
-            assert 0.5 < r["tets_vs_without"] < 4.0, r
+            # the same rays: a few extra tets at most, nothing like the model's own cost (the
+            # paper's claim; it needs the stadium's graded floor: with one fan of 50-unit floor
+            # triangles under the model these rays cost 2-3x)
+            assert 0.5 < r["tets_vs_without"] < 1.5, r
             assert 0.5 < r["kd_vs_without"] < 2.0, r
             near = next(x for x in rows if x["rays"] == "near" and all(
                 x[k] == r[k] for k in ("model_scale", "mesh", "camera", "model")))
             # rays near the model pay more tets than rays far from it
             assert near["tets_per_ray"] > r["tets_per_ray"]
-    # without the model both meshes are the stadium alone: same cost on the same rays
+    # without the model both meshes are the stadium alone, the same rays in the same order:
+    # the quality mesh's refinement saves tets on them (CDT's thin tets fan out from the floor's
+    # rings), as the paper argues
     for g in ("far", "all"):
         q = [r["tets_per_ray"] for r in rows if r["model"] == "without" and r["rays"] == g
              and r["mesh"] == "quality"]
         c = [r["tets_per_ray"] for r in rows if r["model"] == "without" and r["rays"] == g
              and r["mesh"] == "cdt"]
-        np.testing.assert_allclose(q, c, rtol=0.25)
+        assert len(q) == len(c) == 4 and all(a < b for a, b in zip(q, c)), (q, c)
 
 
 def test_cost_png_is_written(tiny):
@@ -172,6 +176,27 @@ def test_stadium_solid_is_the_union_of_floor_and_stands():
         np.max([p.bounds[1] for p in parts], axis=0)]))
     with pytest.raises(ValueError, match="multiple of 8"):
         tis.stadium_solid(sections=12)
+    with pytest.raises(ValueError, match="floor_rings"):
+        tis.stadium_solid(floor_rings=-1)
+    # the floor is graded towards its centre, where the model stands: on the slab's top and
+    # bottom, the triangles at the centre are shorter than the model's triangles (edges below
+    # 0.06), those wholly within 1 unit of it below half a unit; with no rings a fan of 50-unit
+    # triangles meets there
+    for rings in (tis.FLOOR_RINGS, 0):
+        m = solid if rings else tis.stadium_solid(floor_rings=0)
+        v = m.vertices[m.faces]
+        flat = np.all(np.isin(np.round(v[:, :, 1], 12), (-1.0, -2.0)), axis=1)
+        r = np.linalg.norm(v[:, :, [0, 2]], axis=2)
+        edges = np.linalg.norm(v - np.roll(v, 1, axis=1), axis=2).max(axis=1)
+        at_centre = flat & (r.min(axis=1) == 0.0)
+        assert at_centre.sum() == 2 * 24
+        if rings:
+            assert edges[at_centre].max() < 0.06
+            near = flat & (r.max(axis=1) < 1.0)
+            assert near.sum() > 2 * 24 and edges[near].max() < 0.5
+        else:
+            assert edges[at_centre].min() > 49.0
+        assert np.isclose(m.volume, solid.volume, rtol=1e-12) and m.is_watertight
     # the animation uses the same input as the study: the model and the closed stadium solid
     sc = tis.scene(2.0)
     assert sc.camera == tis.camera(2.0) and len(sc.surfaces) == 2
