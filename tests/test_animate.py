@@ -151,22 +151,29 @@ def spy_save_state(path, points, next_frame):
 
 
 an._warm_up, an._save_state = spy_warm_up, spy_save_state
+policy = sys.argv[2]
+# "stop": a twist that never inverts a tet; "rebuild": one strong enough that frames are
+# re-tetrahedralized (a new topology: new walk layout, cull masks and kd-tree inputs)
 scene = dt.Scene(name="tiny_twist", surfaces=["elephant.off"],
-                 field=fields.Twist(axis=(0, 1, 0), radius=0.8, strength=0.4).modulated(
+                 field=fields.Twist(axis=(0, 1, 0), radius=0.8,
+                                    strength=0.4 if policy == "stop" else 5.0).modulated(
                      fields.TimeReversal(period=1.0)),
-                 camera=((0.4, 0.3, 1.2), (0.0, 0.0, 0.0)), frames=4, width=48, height=48,
-                 build={"backend": "tetgen"})
+                 camera=((0.4, 0.3, 1.2), (0.0, 0.0, 0.0)),
+                 frames=4 if policy == "stop" else 20, width=48, height=48,
+                 build={"backend": "tetgen"}, policy=policy)
 res = an.animate(scene, sys.argv[1], progress=False, gif=False)
 print(json.dumps({"rendered": res.rendered, "n_dispatchers": len(seen["base"]),
-                  "new": seen["new"]}))
+                  "new": seen["new"], "rebuilds": res.report["totals"]["rebuilds"]}))
 """
 
 
-def test_warm_up_compiles_every_kernel_a_frame_uses(tmp_path):
+@pytest.mark.parametrize("policy", ["stop", "rebuild"])
+def test_warm_up_compiles_every_kernel_a_frame_uses(tmp_path, policy):
     """Compilation is excluded from the timings: after the animation's warm-up, no frame
-    (deform, validate, walk render, kd-tree and Embree rebuild and render) compiles a kernel
-    specialisation, or loads one from numba's cache, that the warm-up did not.  In a fresh
-    interpreter: earlier tests of this session would have compiled them already."""
+    (deform, validate, walk render, kd-tree and Embree rebuild and render; under 'rebuild' also
+    the re-tetrahedralization and its new layout) compiles a kernel specialisation, or loads
+    one from numba's cache, that the warm-up did not.  In a fresh interpreter: earlier tests of
+    this session would have compiled them already."""
     import subprocess
     import sys
 
@@ -178,10 +185,12 @@ def test_warm_up_compiles_every_kernel_a_frame_uses(tmp_path):
     roots = {str(Path(m.__file__).resolve().parents[1]) for m in (dt, fields)}
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [*sorted(roots), *filter(None, [os.environ.get("PYTHONPATH")])])}
-    run = subprocess.run([sys.executable, str(script), str(tmp_path / "anim")],
+    run = subprocess.run([sys.executable, str(script), str(tmp_path / "anim"), policy],
                          capture_output=True, text=True, timeout=600, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
     got = json.loads(run.stdout.strip().splitlines()[-1])
-    assert got["rendered"] == [0, 1, 2, 3] and sorted(got["new"]) == ["0", "1", "2", "3"]
+    frames = list(range(4 if policy == "stop" else 20))
+    assert got["rendered"] == frames and sorted(map(int, got["new"])) == frames
     assert got["n_dispatchers"] > 20  # the kernels were found
     assert all(not v for v in got["new"].values()), got["new"]
+    assert (got["rebuilds"] > 0) == (policy == "rebuild"), got["rebuilds"]
