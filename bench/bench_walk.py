@@ -1,7 +1,7 @@
 """Benchmark the tet walk against Embree on the same primary rays (same run, medians).
 
     PYTHONPATH=. python bench/bench_walk.py [--size 512] [--repeats 7] [--backend tetgen]
-        [--minratio R]
+        [--minratio R] [--mindihedral D]
 
 Builds (or loads from the build cache) a constrained quality tetrahedralization of
 armadillo.off whose domain also contains the eye, frames the model with a pinhole camera, warms
@@ -48,6 +48,9 @@ def main(argv=None):
     ap.add_argument("--minratio", type=float, default=None,
                     help="TetGen radius-edge bound of the quality mesh (default: the build's, "
                          "deformtet.build.TETGEN_MINRATIO)")
+    ap.add_argument("--mindihedral", type=float, default=None,
+                    help="TetGen minimum dihedral angle (degrees) of the quality mesh (default: "
+                         "the build's, deformtet.build.TETGEN_MINDIHEDRAL)")
     ap.add_argument("--fill", type=float, default=1.0,
                     help="Camera.framing fill (1: the model's bounding box spans the view)")
     args = ap.parse_args(argv)
@@ -65,7 +68,8 @@ def main(argv=None):
     hi = np.maximum(surf.vertices.max(axis=0), cam.eye)
     pad = 0.05 * np.linalg.norm(hi - lo)
     t0 = time.perf_counter()
-    opts = {} if args.minratio is None else {"minratio": args.minratio}
+    opts = {k: v for k, v in (("minratio", args.minratio), ("mindihedral", args.mindihedral))
+            if v is not None}
     mesh = deformtet.tetrahedralize(args.mesh, backend=args.backend, progress=False,
                                     domain=np.stack([lo - pad, hi + pad]), **opts)
     print(f"mesh: {mesh}  ({time.perf_counter() - t0:.1f} s incl. cache)  "

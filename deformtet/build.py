@@ -40,11 +40,15 @@ from .tetmesh import TetMesh, TetMeshError
 #: Default domain: the surfaces' bounding box padded on every side by this fraction of its diagonal.
 DEFAULT_DOMAIN_PADDING = 0.25
 
-#: TetGen quality defaults: radius-edge ratio bound and minimum dihedral angle (degrees).
-#: 2.0 is TetGen's own default bound (Si, "TetGen, a Delaunay-based quality tetrahedral mesh
-#: generator", ACM TOMS 41, 2015).
-TETGEN_MINRATIO = 2.0
-TETGEN_MINDIHEDRAL = 0.0
+#: TetGen quality defaults: radius-edge ratio bound and minimum dihedral angle (degrees), TetGen's
+#: ``-q ratio/angle`` (Si, "TetGen, a Delaunay-based quality tetrahedral mesh generator", ACM
+#: TOMS 41, 2015; its own default is 2.0 / 0).  Measured against 2.0 / 0 (docs/walk.md, "The
+#: default quality bound"): 18% fewer tets and 22% fewer tets per hit ray on the Armadillo, and
+#: the same field-strength headroom before the first inverted tet on the four shipped animations
+#: (the largest factor on each animation's field: 1.27 against 1.38, 1.27 against 1.27, 4.39
+#: against 4.12, 2.09 against 2.09); the dihedral bound does the work a tighter ratio did.
+TETGEN_MINRATIO = 6.0
+TETGEN_MINDIHEDRAL = 8.0
 #: Passes of sliver-removing smoothing of TetGen's Steiner points (0 = off); see _smooth.py.
 TETGEN_SMOOTH_PASSES = 6
 

@@ -1,7 +1,7 @@
 """Tetrahedralization settings against render speed and image accuracy; walk precision; weight.
 
 For each model and each build setting (TetGen constrained Delaunay and quality Delaunay at
-several radius-edge bounds; fTetWild over a sweep of envelope epsilons, target edge lengths
+the default bound and several radius-edge bounds without a dihedral bound; fTetWild over a sweep of envelope epsilons, target edge lengths
 and pre-decimation budgets) the part measures
 
 - the build: seconds (from the mesh's stats: a cached mesh reports the time of the build that
@@ -31,9 +31,10 @@ from .common import (StudyResult, check_level, image_error, markdown_table, refe
 #: (label, backend, options) per level; fTetWild options are relative to the surface diagonal
 _TETGEN_FULL = [
     ("tetgen CDT", "tetgen", {"quality": False}),
-    ("tetgen q2.0", "tetgen", {"quality": True, "minratio": 2.0}),
-    ("tetgen q1.6", "tetgen", {"quality": True, "minratio": 1.6}),
-    ("tetgen q1.4", "tetgen", {"quality": True, "minratio": 1.4}),
+    ("tetgen q6/8 (default)", "tetgen", {"quality": True}),
+    ("tetgen q2.0", "tetgen", {"quality": True, "minratio": 2.0, "mindihedral": 0.0}),
+    ("tetgen q1.6", "tetgen", {"quality": True, "minratio": 1.6, "mindihedral": 0.0}),
+    ("tetgen q1.4", "tetgen", {"quality": True, "minratio": 1.4, "mindihedral": 0.0}),
 ]
 _FTW_EPS = [1e-3, 2e-3, 5e-3, 1e-2]
 _FTW_EDGE = [0.05, 0.1, 0.2, 0.4]
@@ -49,11 +50,11 @@ def configs(level: str, model: str) -> list:
     """Build settings the study runs for a model at a level: ``[(label, backend, options)]``."""
     if level == "tiny":
         return [("tetgen CDT", "tetgen", {"quality": False}),
-                ("tetgen q2.0", "tetgen", {"quality": True}),
+                ("tetgen q6/8 (default)", "tetgen", {"quality": True}),
                 _ftw(1e-2, 0.3)]
     if level == "quick":
         out = [("tetgen CDT", "tetgen", {"quality": False}),
-               ("tetgen q2.0", "tetgen", {"quality": True})]
+               ("tetgen q6/8 (default)", "tetgen", {"quality": True})]
         if model == "elephant.off":
             out += [_ftw(2e-3, 0.1), _ftw(5e-3, 0.1), _ftw(1e-2, 0.1), _ftw(5e-3, 0.2)]
         return out
@@ -323,11 +324,11 @@ def run(level: str = "quick", out=".", progress: bool = True) -> StudyResult:
                       f"{' (cached)' if row['cache_hit'] else ''}, render "
                       f"{row['render_ms']:.0f} ms, {row['tets_per_ray']:.1f} tets/ray, "
                       f"hit/miss diff {row['hitmiss_diff']:.2e}", flush=True)
-            if backend == "tetgen" and quality and opts.get("minratio", 2.0) == 2.0:
+            if backend == "tetgen" and quality and not opts:  # the default build
                 default_mesh = mesh
         if default_mesh is not None:
             for r in _trace_precision(default_mesh, o, d, repeats):
-                prec_rows.append({"model": model, "mesh": "tetgen q2.0", **r})
+                prec_rows.append({"model": model, "mesh": "tetgen q6/8 (default)", **r})
     plots = _plots([r for r in rows if r.get("status") == "ok"], out, n_pixels)
     wrows = weight_fit([r for r in rows if r.get("status") == "ok"])
     notes = _notes(rows, prec_rows, wrows)
