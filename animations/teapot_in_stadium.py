@@ -2,10 +2,11 @@
 environment.
 
 A detailed model (the 52k-triangle Armadillo, scaled to a 2-unit box) stands at the centre of a
-stadium 100 units across built from under 700 triangles, most of them large: a floor slab and a
-ring of stands (a 24-sided annulus), merged into one closed solid so that TetGen meshes the scene
-exactly. The floor inside the stands is graded, in rings at halving radii, from the stands'
-50-unit triangles down to the model's size (see :func:`stadium_solid` for why). Only the model deforms (a compact twist); the stadium stays fixed.
+stadium 100 units across: a floor slab and a ring of stands (a 24-sided annulus), merged into
+one closed solid of 1,264 triangles so that TetGen meshes the scene exactly. The stands and the
+outer floor are large triangles; the floor inside the stands is graded, in rings at halving
+radii, from the stands' 50-unit triangles down to about 0.05 units under the model (see
+:func:`stadium_solid` for why). Only the model deforms (a compact twist); the stadium stays fixed.
 With a quality tetrahedralization, rays that pass far from the model should cost as few tets as
 without it: traversal cost depends on local, not global, geometric complexity.
 
@@ -27,8 +28,9 @@ import deformtet as dt
 import fields
 
 
-#: Rings of floor vertices inside the stands, at halving radii (50 / 2 down to 50 / 1024, below
-#: the model's triangle size): see :func:`stadium_solid`.
+#: Rings of floor vertices inside the stands, at halving radii (50 / 2 down to 50 / 1024: edges
+#: of about 0.05 at the centre, three of the model's median edges at scale 1): see
+#: :func:`stadium_solid`.
 FLOOR_RINGS = 10
 
 
@@ -50,8 +52,11 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     The ring's footprint is cut out of the slab's top face, so no two faces overlap and TetGen
     accepts the surface. The vertices are those of :func:`stadium` (ring vertices at multiples of
     ``360 / sections`` degrees) plus ``floor_rings`` rings on the floor inside the stands, at
-    ``radius / 2, radius / 4, ...``, and one at the floor's centre; ``sections`` must be a
-    multiple of 8 so that the slab's corners lie on the diagonals through ring vertices.
+    ``radius / 2, radius / 4, ...``, and one at the floor's centre; the slab's bottom is the
+    mirror image of its top (the rings, the stands' two circles and a centre: the tets inside the
+    thin slab then join nearby vertices, not a top ring to a bottom corner 90 units away), so
+    ``floor_rings=0`` keeps the old top floor but not the old two-triangle bottom. ``sections``
+    must be a multiple of 8 so that the slab's corners lie on the diagonals through ring vertices.
 
     Why the floor is graded (``FLOOR_RINGS``): the model stands just above the floor's centre,
     and TetGen (``-Y``) puts no Steiner point on a constrained face, so one floor triangle 50
@@ -106,11 +111,12 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
 
     for k in range(n):
         j = (k + 1) % n
-        for rings, centre in ((top, C), (bottom, Cb)):    # floor inside the ring: annuli
-            for outer, inner in zip(rings[:-1], rings[1:]):
-                faces.extend([(inner(k), outer(j), outer(k)), (inner(k), inner(j), outer(j))])
-            faces.append((centre(0), rings[-1](j), rings[-1](k)))  # and a fan at the centre
-        quad(I0b(k), I0b(j), O0b(j), O0b(k))              # the slab's bottom under the stands
+        for rings, centre, up in ((top, C, True), (bottom, Cb, False)):  # floor inside the
+            tris = [(inner(k), outer(j), outer(k)) for outer, inner in zip(rings[:-1], rings[1:])]
+            tris += [(inner(k), inner(j), outer(j)) for outer, inner in zip(rings[:-1], rings[1:])]
+            tris.append((centre(0), rings[-1](j), rings[-1](k)))  # ring: annuli, a centre fan
+            faces.extend(tris if up else [(a, c, b) for a, b, c in tris])  # bottom faces down
+        quad(I0b(k), O0b(k), O0b(j), I0b(j))              # the slab's bottom under the stands
         quad(I0(k), I0(j), I1(j), I1(k))                  # inner wall
         quad(I1(k), I1(j), O1(j), O1(k))                  # top of the stands
         quad(O0(j), O0(k), O1(k), O1(j))                  # outer wall
@@ -118,15 +124,13 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     for c in range(4):                                    # floor between the ring and the edge
         a = n // 8 + c * q                                # ring vertex on corner c's diagonal
         c1 = (c + 1) % 4
-        for S, O in ((ST, O0), (SB, O0b)):                # top, and its mirror image below
-            for i in range(q // 2):
-                faces.append((S(c), O((a + i) % n), O((a + i + 1) % n)))
-            for i in range(q // 2, q):
-                faces.append((S(c1), O((a + i) % n), O((a + i + 1) % n)))
-            faces.append((S(c), O((a + q // 2) % n), S(c1)))
+        for S, O, up in ((ST, O0, True), (SB, O0b, False)):  # top, and its mirror below
+            tris = [(S(c), O((a + i) % n), O((a + i + 1) % n)) for i in range(q // 2)]
+            tris += [(S(c1), O((a + i) % n), O((a + i + 1) % n)) for i in range(q // 2, q)]
+            tris.append((S(c), O((a + q // 2) % n), S(c1)))
+            faces.extend(tris if up else [(x, z, y) for x, y, z in tris])
         quad(ST(c), ST(c1), SB(c1), SB(c))                # slab side
     mesh = trimesh.Trimesh(np.concatenate(blocks), np.asarray(faces), process=False)
-    trimesh.repair.fix_normals(mesh)
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
         raise RuntimeError("stadium_solid built an invalid surface")
     return mesh

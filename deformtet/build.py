@@ -42,11 +42,12 @@ DEFAULT_DOMAIN_PADDING = 0.25
 
 #: TetGen quality defaults: radius-edge ratio bound and minimum dihedral angle (degrees), TetGen's
 #: ``-q ratio/angle`` (Si, "TetGen, a Delaunay-based quality tetrahedral mesh generator", ACM
-#: TOMS 41, 2015; its own default is 2.0 / 0).  Measured against 2.0 / 0 (docs/walk.md, "The
-#: default quality bound"): 18% fewer tets and 22% fewer tets per hit ray on the Armadillo, and
-#: the same field-strength headroom before the first inverted tet on the four shipped animations
-#: (the largest factor on each animation's field: 1.27 against 1.38, 1.27 against 1.27, 4.39
-#: against 4.12, 2.09 against 2.09); the dihedral bound does the work a tighter ratio did.
+#: TOMS 41, 2015; its own default is 2.0 / 0).  An empirical choice, measured against 2.0 / 0 on
+#: the four shipped animations (docs/walk.md, "The default quality bound"): 18% fewer tets and
+#: 22% fewer tets per hit ray on the Armadillo; the field-strength headroom before the first
+#: inverted tet (the largest factor on each animation's field, to a bisection step of 0.055) 1.27
+#: against 1.38 on elephant_bend, equal on knot_leveque and teapot_in_stadium, 4.39 against 4.12
+#: on armadillo_twist (which ships 4.0 / 0).
 TETGEN_MINRATIO = 6.0
 TETGEN_MINDIHEDRAL = 8.0
 #: Passes of sliver-removing smoothing of TetGen's Steiner points (0 = off); see _smooth.py.

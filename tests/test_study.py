@@ -41,7 +41,7 @@ def test_tetra_tables_and_plots(tiny_tetra):
     for p in res["parts"]["tetra"].plots:
         assert p.exists() and p.stat().st_size > 5000
     report = (out / "REPORT.md").read_text()
-    assert "tetgen q6/8 (default)" in report and "tetra_pareto.png" in report
+    assert tetra.DEFAULT_TETGEN in report and "tetra_pareto.png" in report
 
 
 def test_image_error_counts():

@@ -179,9 +179,9 @@ def test_stadium_solid_is_the_union_of_floor_and_stands():
     with pytest.raises(ValueError, match="floor_rings"):
         tis.stadium_solid(floor_rings=-1)
     # the floor is graded towards its centre, where the model stands: on the slab's top and
-    # bottom, the triangles at the centre are shorter than the model's triangles (edges below
-    # 0.06), those wholly within 1 unit of it below half a unit; with no rings a fan of 50-unit
-    # triangles meets there
+    # bottom, the triangles at the centre have edges below 0.06 (about three of the model's
+    # median edges at scale 1), those wholly within 1 unit of it below half a unit; with no
+    # rings a fan of 50-unit triangles meets there
     for rings in (tis.FLOOR_RINGS, 0):
         m = solid if rings else tis.stadium_solid(floor_rings=0)
         v = m.vertices[m.faces]
@@ -196,7 +196,8 @@ def test_stadium_solid_is_the_union_of_floor_and_stands():
             assert near.sum() > 2 * 24 and edges[near].max() < 0.5
         else:
             assert edges[at_centre].min() > 49.0
-        assert np.isclose(m.volume, solid.volume, rtol=1e-12) and m.is_watertight
+        assert np.isclose(m.volume, sum(p.volume for p in parts), rtol=1e-9)
+        assert m.is_watertight and m.is_winding_consistent  # as built: no normals repaired
     # the animation uses the same input as the study: the model and the closed stadium solid
     sc = tis.scene(2.0)
     assert sc.camera == tis.camera(2.0) and len(sc.surfaces) == 2

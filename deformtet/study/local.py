@@ -530,13 +530,16 @@ def _notes(cfg, stadium, bands, shells, replication):
                 f"x{_span(kd_far, '.2f')} nodes "
                 f"({_span([r['extra_kd_nodes'] for r in q_far], '+.1f')}) against "
                 f"x{_span([r['tets_vs_without'] for r in q_far], '.2f')} tets.")
-        notes.append(
-            f"The stadium's floor is graded towards the model ({_stadium_module().FLOOR_RINGS} "
-            "rings of vertices at halving radii, `animations/teapot_in_stadium.py`). With one "
-            "fan of 50-unit floor triangles under the model instead (an earlier revision of "
-            "this study), far rays cost x1.99 to 3.17 the stadium-only tets: TetGen (`-Y`) "
-            "keeps every floor triangle a single tet face, so tets fanned out from the model's "
-            "feet across the whole floor.")
+        rings = getattr(_stadium_module(), "FLOOR_RINGS", 0)
+        if rings:
+            notes.append(
+                f"The stadium's floor is graded towards the model ({rings} rings of vertices "
+                "at halving radii, `animations/teapot_in_stadium.py`), so the stadium itself is "
+                "refined where the model stands and its own rays cost more than over a coarse "
+                "floor. With the earlier floor (one fan of 50-unit triangles under the model; "
+                "level full, Armadillo, TetGen 2.0 / 0), far rays cost x1.99 to 3.17 the "
+                "stadium-only tets: TetGen (`-Y`) keeps every floor triangle a single tet "
+                "face, so tets fanned out from the model's feet across the whole floor.")
         c_far = _pick(stadium, mesh="cdt", model="with", rays="far")
         if c_far:
             better = max(r["tets_vs_without"] for r in c_far) > worst

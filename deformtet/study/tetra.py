@@ -1,8 +1,8 @@
 """Tetrahedralization settings against render speed and image accuracy; walk precision; weight.
 
 For each model and each build setting (TetGen constrained Delaunay and quality Delaunay at
-the default bound and several radius-edge bounds without a dihedral bound; fTetWild over a sweep of envelope epsilons, target edge lengths
-and pre-decimation budgets) the part measures
+the default bounds and at several radius-edge bounds without a dihedral bound; fTetWild over a
+sweep of envelope epsilons, target edge lengths and pre-decimation budgets) the part measures
 
 - the build: seconds (from the mesh's stats: a cached mesh reports the time of the build that
   made it), tets, constrained faces, the weight (sum of all face areas; Lagae and Dutré,
@@ -25,13 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ..build import TETGEN_MINDIHEDRAL, TETGEN_MINRATIO
 from .common import (StudyResult, check_level, image_error, markdown_table, reference_hits,
                      savefig)
+
+#: The label of the default TetGen quality build (its bounds are build.TETGEN_MINRATIO /
+#: TETGEN_MINDIHEDRAL).
+DEFAULT_TETGEN = f"tetgen q{TETGEN_MINRATIO:g}/{TETGEN_MINDIHEDRAL:g} (default)"
 
 #: (label, backend, options) per level; fTetWild options are relative to the surface diagonal
 _TETGEN_FULL = [
     ("tetgen CDT", "tetgen", {"quality": False}),
-    ("tetgen q6/8 (default)", "tetgen", {"quality": True}),
+    (DEFAULT_TETGEN, "tetgen", {"quality": True}),
     ("tetgen q2.0", "tetgen", {"quality": True, "minratio": 2.0, "mindihedral": 0.0}),
     ("tetgen q1.6", "tetgen", {"quality": True, "minratio": 1.6, "mindihedral": 0.0}),
     ("tetgen q1.4", "tetgen", {"quality": True, "minratio": 1.4, "mindihedral": 0.0}),
@@ -50,11 +55,11 @@ def configs(level: str, model: str) -> list:
     """Build settings the study runs for a model at a level: ``[(label, backend, options)]``."""
     if level == "tiny":
         return [("tetgen CDT", "tetgen", {"quality": False}),
-                ("tetgen q6/8 (default)", "tetgen", {"quality": True}),
+                (DEFAULT_TETGEN, "tetgen", {"quality": True}),
                 _ftw(1e-2, 0.3)]
     if level == "quick":
         out = [("tetgen CDT", "tetgen", {"quality": False}),
-               ("tetgen q6/8 (default)", "tetgen", {"quality": True})]
+               (DEFAULT_TETGEN, "tetgen", {"quality": True})]
         if model == "elephant.off":
             out += [_ftw(2e-3, 0.1), _ftw(5e-3, 0.1), _ftw(1e-2, 0.1), _ftw(5e-3, 0.2)]
         return out
@@ -328,7 +333,7 @@ def run(level: str = "quick", out=".", progress: bool = True) -> StudyResult:
                 default_mesh = mesh
         if default_mesh is not None:
             for r in _trace_precision(default_mesh, o, d, repeats):
-                prec_rows.append({"model": model, "mesh": "tetgen q6/8 (default)", **r})
+                prec_rows.append({"model": model, "mesh": DEFAULT_TETGEN, **r})
     plots = _plots([r for r in rows if r.get("status") == "ok"], out, n_pixels)
     wrows = weight_fit([r for r in rows if r.get("status") == "ok"])
     notes = _notes(rows, prec_rows, wrows)
