@@ -29,9 +29,8 @@ def scene() -> dt.Scene:
         # volume ratio of 0.68 over the 100 frames (the default mesh 0.78) with 194,287 tets
         # instead of 246,038 in this scene's domain, and 28 instead of 30 tets per hit ray in
         # bench_walk.py's (docs/walk.md); the other shipped deformations invert tets of a
-        # 4.0 / 0 mesh.  The default box_cell (1/8):
-        # box_cell 0.25 saves 2 of 22 tets per ray but its mesh with the bound 2.0 fell to a
-        # minimum volume ratio of 0.26
+        # 4.0 / 0 mesh.  The default box_cell (1/8): box_cell 0.25 saves 2 of 22 tets per ray
+        # but its mesh with the bound 2.0 fell to a minimum volume ratio of 0.26
         build={"backend": "auto", "minratio": 4.0, "mindihedral": 0.0},
         reversible_tolerance=1e-6,
         check_frames=3, check_size=40,

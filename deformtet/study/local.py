@@ -510,8 +510,8 @@ def _notes(cfg, stadium, bands, shells, replication):
                 notes.append(
                     f"Why: the stadium alone is a very coarse mesh ({alone[0]['n_tets']:,} "
                     "tets), so a ray crosses a handful of huge tets. TetGen's quality "
-                    f"refinement (radius-edge ratio <= {_build.TETGEN_MINRATIO:g}, dihedral angles "
-                    f">= {_build.TETGEN_MINDIHEDRAL:g} degrees) grades the "
+                    f"refinement (radius-edge ratio <= {_build.TETGEN_MINRATIO:g}, dihedral "
+                    f"angles >= {_build.TETGEN_MINDIHEDRAL:g} degrees) grades the "
                     "tets from the model's small triangles up to the stadium's size over a zone "
                     f"reaching well beyond the model: farther than 4 R from it there are "
                     f"{n_w:,.0f} tets with the model against {n_o:,.0f} without (mean over the "
