@@ -17,6 +17,8 @@ import deformtet as dt
 CONFIGS = {
     "tetgen-cdt": dict(backend="tetgen", quality=False),
     "tetgen-quality": dict(backend="tetgen", quality=True),
+    # TetGen's own quality bound (the default until build.TETGEN_MINRATIO became 6.0 / 8)
+    "tetgen-q2": dict(backend="tetgen", quality=True, minratio=2.0, mindihedral=0.0),
     "ftetwild": dict(backend="ftetwild"),
     "auto": dict(backend="auto"),
 }
