@@ -88,25 +88,31 @@ def main(argv=None):
     tmax = np.full(n, np.inf)
 
     # per frame, outside the timed trace: the early-exit masks and the k-DOP of the surfaces
-    for _ in range(2):  # the second pass is timed (the first compiles)
+    # (the first pass compiles; the median of the next ones is reported, per precision)
+    t_masks, t_hull = [], []
+    for _ in range(8):
         t_prep = time.perf_counter()
         culls = {p: trace.cull_masks(topo, pts[p]) for p in trace.PRECISIONS}
-        t_masks = (time.perf_counter() - t_prep) / 2
+        t_masks.append((time.perf_counter() - t_prep) / 2)
         t_prep = time.perf_counter()
         hulls = {p: trace.kdop_bounds(topo, pts[p], p, cam.eye[None, :])
                  for p in trace.PRECISIONS}
-        t_hull = (time.perf_counter() - t_prep) / 2
+        t_hull.append((time.perf_counter() - t_prep) / 2)
+    t_masks, t_hull = float(np.median(t_masks[1:])), float(np.median(t_hull[1:]))
 
     # render()'s camera coverage cull, computed per frame (its time is added to the trace's):
     # the rays whose pixel no constrained triangle's projection covers are not walked
-    def coverage(prec, tiles_of=None):
-        """(mask in tile order or None, per-tile flags or None, seconds)."""
+    from deformtet.render import PREFIX_TILE, TILE, _prefix_tile_of_ray, _tile_corners
+
+    tiles = _prefix_tile_of_ray(args.size, args.size)  # the prefix tile of each ray, cached
+
+    def coverage(prec, prefix_tiles=False):
+        """(mask in tile order or None, per-prefix-tile flags or None, seconds), as render()
+        computes them."""
         t_c = time.perf_counter()
-        m = trace._frame_coverage(topo, mesh, pts["float64"], start_l[0], cam, prec)  # render's
-        act = None
-        if m is not None and tiles_of is not None:
-            act = trace.tiles_covered(m, args.size, args.size, tiles_of)
-        m = None if m is None else m[order]
+        m = trace._frame_coverage(topo, mesh, pts["float64"], start_l[0], cam, prec, tile=TILE,
+                                  prefix_tile=PREFIX_TILE if prefix_tiles else 0)
+        m, act = m if prefix_tiles else (m, None)
         return m, act, time.perf_counter() - t_c
 
     def walk(prec, cull=None, cover=False):
@@ -120,14 +126,11 @@ def main(argv=None):
 
     # render()'s tile prefixes (float64), computed per frame (their time is added to the
     # trace's); the rays in tile order as above, each given its prefix tile
-    from deformtet.render import PREFIX_TILE, _prefix_tile_of_ray, _tile_corners
-
     _, d_px = cam.rays()
-    tiles = _prefix_tile_of_ray(args.size, args.size)  # the prefix tile of each ray, cached
     corners = _tile_corners(args.size, args.size, PREFIX_TILE)
 
     def walk_prefix(cover=False):
-        cv, act, t_c = coverage("float64", PREFIX_TILE) if cover else (None, None, 0.0)
+        cv, act, t_c = coverage("float64", prefix_tiles=True) if cover else (None, None, 0.0)
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
                                  args.size, PREFIX_TILE, culls["float64"], tiles=tiles,

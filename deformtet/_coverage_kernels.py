@@ -39,16 +39,26 @@ _EPS = 2.0**-52
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, out):
-    """Mark in out (h * w, uint8; row-major pixels) every pixel whose centre lies within the
-    margin of the projection of a triangle F (k, 3) of the points P (m, 3), 0 elsewhere; the
-    camera is eye (3,), B (3, 3) the rows forward, right, up, tx / ty the tangents of the half
-    angles; M (k,) int8, or empty for 0 everywhere: per triangle 2 to skip it, +1 / -1 to skip
-    it when the eye lies beyond its plane on the side its normal (in F's order, times M) points
-    to, by more than the margin of ``_beyond`` (see ``trace.camera_coverage``), 0 to keep it.
-    Returns 1 when a kept triangle reaches the eye's plane (nothing may be culled; out is then
-    meaningless).  One chunk of triangles per thread, each marking its own image, then an
-    OR of the images (no two threads write one byte); nth: the number of chunks.
+def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
+    """Mark every pixel whose centre lies within the margin of the projection of a triangle F
+    (k, 3) of the points P (m, 3) with 1 in out ((h * w,) uint8), 0 elsewhere.  The camera is
+    eye (3,), B (3, 3) the rows forward, right, up, tx / ty the tangents of the half angles; M
+    (k,) int8, or empty for 0 everywhere: per triangle 2 to skip it, +1 / -1 to skip it when
+    the eye lies beyond its plane on the side its normal (in F's order, times M) points to, by
+    more than the margin of ``_beyond`` (see ``trace.camera_coverage``), 0 to keep it.  Returns
+    1 when a kept triangle reaches the eye's plane (nothing may be culled; out is then
+    meaningless).
+
+    out's order: tile 0, row-major pixels; otherwise render's tile order of the rays
+    (``render.tile_order``: tile x tile tiles row by row, pixels row by row inside a tile).
+    With ptile > 0 (tile a multiple of it), act (zeroed, one entry per ptile x ptile tile, row
+    by row) gets 1 for the tiles holding a marked pixel.
+
+    One chunk of triangles per thread, each marking its own row-major image, then an OR of the
+    images, copied in out's order by bands of tile rows in parallel: the tile order's positions
+    and the ptile flags come from the loop counters (no index array to read, and no two threads
+    write one byte of out or act; a gather through an index array cost a pass over it); nth:
+    the number of chunks.
     """
     k = F.shape[0]
     buf = np.zeros((nth, h * w), np.uint8)
@@ -56,11 +66,41 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, out):
     for c in prange(nth):
         full[c] = _coverage_chunk(P, F, M, c * k // nth, (c + 1) * k // nth, eye, B, tx, ty, w,
                                   h, rel, buf[c])
-    for q in prange(h * w):
-        v = np.uint8(0)
-        for c in range(nth):
-            v |= buf[c, q]
-        out[q] = v
+    img = buf[0]
+    if nth > 1:
+        for q in prange(h * w):
+            v = img[q]
+            for c in range(1, nth):
+                v |= buf[c, q]
+            img[q] = v
+    if tile <= 0:
+        out[:] = img
+        return 1 if full.sum() > 0 else 0
+    npj = (w + ptile - 1) // ptile if ptile > 0 else 0
+    for tb in prange((h + tile - 1) // tile):
+        i0 = tb * tile
+        i1 = min(h, i0 + tile)
+        rows = i1 - i0
+        if ptile > 0:  # the flags: the OR of each band of ptile rows, tested per ptile columns
+            orow = np.empty(w, np.uint8)
+            for pb in range(i0, i1, ptile):
+                orow[:] = img[pb * w:(pb + 1) * w]
+                for i in range(pb + 1, min(i1, pb + ptile)):
+                    for j in range(w):
+                        orow[j] |= img[i * w + j]
+                for js in range(0, w, ptile):
+                    for j in range(js, min(w, js + ptile)):
+                        if orow[j]:
+                            act[(pb // ptile) * npj + js // ptile] = 1
+                            break
+        for j0 in range(0, w, tile):
+            j1 = min(w, j0 + tile)
+            # tile order: every earlier band of tiles is full (i0 w pixels), then this band's
+            # earlier tiles (j0 columns of `rows` rows each)
+            q = i0 * w + j0 * rows
+            for i in range(i0, i1):
+                out[q:q + j1 - j0] = img[i * w + j0:i * w + j1]
+                q += j1 - j0
     return 1 if full.sum() > 0 else 0
 
 

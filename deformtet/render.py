@@ -424,12 +424,15 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         clear = _trace._eye_clear_of_its_tet(topo, pts64, eye_l[0], camera.eye, used)
         if coverage:  # the rays no constrained triangle can be hit by are not walked
             t0 = time.perf_counter()
-            cmask = _trace._frame_coverage(topo, mesh, pts64, eye_l[0], camera, used, clear)
-            if cmask is not None:
-                cov = cmask[order]  # in the rays' (tile) order
+            # in the rays' (tile) order, and (for the prefixes) the tiles holding a marked
+            # pixel: tiles with no walked ray get no prefix
+            pt = PREFIX_TILE if used == "float64" and tile_prefix else 0
+            cov = _trace._frame_coverage(topo, mesh, pts64, eye_l[0], camera, used, clear,
+                                         tile=TILE, prefix_tile=pt)
+            if pt:
+                cov, active = cov
+            if cov is not None:
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))
-                if used == "float64" and tile_prefix:  # tiles with no walked ray: no prefix
-                    active = _trace.tiles_covered(cmask, h, w, PREFIX_TILE)
             timings["coverage"] = time.perf_counter() - t0
         prefix = None
         if used == "float64" and tile_prefix:

@@ -402,6 +402,7 @@ _NO_KDOP = np.empty(0, np.float64)
 _CONSTANT_RAYS: dict = {}
 _NO_COVERAGE = np.empty(0, np.uint8)
 _NO_COVERAGE_MODES = np.empty(0, np.int8)
+_NO_FLAGS = np.empty(0, np.uint8)
 _NO_PREFIX = (np.empty((0, 3), np.int64), np.zeros(3, np.int64), np.empty(0, np.int64))
 
 
@@ -502,8 +503,11 @@ def camera_coverage(points, faces, camera, precision="float64", modes=None):
     return _camera_coverage(P, F, camera, precision, modes)
 
 
-def _camera_coverage(points, faces, camera, precision, modes=None):
-    """``camera_coverage`` without its input checks (render's frames are valid)."""
+def _camera_coverage(points, faces, camera, precision, modes=None, tile=0, prefix_tile=0):
+    """``camera_coverage`` without its input checks (render's frames are valid).  tile > 0:
+    the mask in render's tile order of the rays (``render.tile_order(h, w, tile)``) instead of
+    row-major; prefix_tile > 0 (a divisor of tile): also return the flags of the prefix tiles
+    holding a marked pixel, as ``tiles_covered`` gives them: (mask, flags), or (None, None)."""
     from . import _coverage_kernels as _ck
 
     P = np.ascontiguousarray(points, dtype=np.float64)
@@ -513,8 +517,14 @@ def _camera_coverage(points, faces, camera, precision, modes=None):
     F = np.ascontiguousarray(F)
     h, w = camera.shape
     out = np.zeros(h * w, np.uint8)
+    act = _NO_FLAGS
+    if prefix_tile > 0:
+        if tile <= 0 or tile % prefix_tile:
+            raise ValueError(f"prefix tiles of {prefix_tile} pixels need ray tiles of a "
+                             f"multiple of it, got {tile}")
+        act = np.zeros(-(-h // prefix_tile) * -(-w // prefix_tile), np.uint8)
     if len(F) == 0:
-        return out
+        return (out, act) if prefix_tile > 0 else out
     eye = np.ascontiguousarray(camera.eye, dtype=np.float64)
     tan_y = float(np.tan(np.radians(camera.fov_deg) / 2.0))
     tan_x = tan_y * w / h
@@ -522,19 +532,23 @@ def _camera_coverage(points, faces, camera, precision, modes=None):
     M = _NO_COVERAGE_MODES if modes is None else np.ascontiguousarray(modes, np.int8)
     if _ck._coverage(P, F, M, eye, basis, tan_x, tan_y, w, h,
                      COVERAGE_SLACK * _UNIT_ROUNDOFF[precision],
-                     max(1, min(numba.get_num_threads(), COVERAGE_CHUNKS)), out):
-        return None
-    return out
+                     max(1, min(numba.get_num_threads(), COVERAGE_CHUNKS)), int(tile),
+                     int(prefix_tile), out, act):
+        return (None, None) if prefix_tile > 0 else None
+    return (out, act) if prefix_tile > 0 else out
 
 
-def _frame_coverage(topo, mesh, pts64, eye_tet, camera, precision, clear=None):
-    """``render``'s coverage mask of a frame (or None): the triangles a walk from the eye cannot
-    reach first are left out when no walk can start outside the eye's tet (an eye clear of its
-    tet's faces, ``_eye_clear_of_its_tet``; clear: its value, when known)."""
+def _frame_coverage(topo, mesh, pts64, eye_tet, camera, precision, clear=None, tile=0,
+                    prefix_tile=0):
+    """``render``'s coverage mask of a frame (or None; in tile order and with the prefix tiles'
+    flags for tile / prefix_tile > 0, see ``_camera_coverage``): the triangles a walk from the
+    eye cannot reach first are left out when no walk can start outside the eye's tet (an eye
+    clear of its tet's faces, ``_eye_clear_of_its_tet``; clear: its value, when known)."""
     if clear is None:
         clear = _eye_clear_of_its_tet(topo, pts64, eye_tet, camera.eye, precision)
     modes = topo.coverage_modes(mesh, eye_tet) if clear else None
-    return _camera_coverage(mesh.points, mesh.surface_faces, camera, precision, modes)
+    return _camera_coverage(mesh.points, mesh.surface_faces, camera, precision, modes, tile,
+                            prefix_tile)
 
 
 def tiles_covered(mask, height, width, tile):
