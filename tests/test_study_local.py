@@ -32,7 +32,8 @@ def _animation():
 def test_tables_have_every_case(tiny):
     res, _ = tiny
     assert isinstance(res, StudyResult) and res.name == "local"
-    assert set(res.tables) == {"stadium", "stadium_bands", "stadium_shells", "replication"}
+    assert set(res.tables) == {"stadium", "stadium_bands", "stadium_shells", "stadium_orders",
+                               "replication"}
     cfg = local._LEVELS["tiny"]
     rows = res.tables["stadium"]
     keys = {(r["model_scale"], r["mesh"], r["camera"], r["model"], r["rays"]) for r in rows}
@@ -116,6 +117,50 @@ def test_far_rays_cost_about_the_same_with_and_without_the_model(tiny):
         c = [r["tets_per_ray"] for r in rows if r["model"] == "without" and r["rays"] == g
              and r["mesh"] == "cdt"]
         assert len(q) == len(c) == 4 and all(a < b for a, b in zip(q, c)), (q, c)
+
+
+def test_equivalent_inputs_table(tiny):
+    """stadium_orders: every scale, camera and order; order 0 is the stadium table's quality
+    mesh (the same far-ray costs); the shuffled inputs are meshed and traced soundly."""
+    res, _ = tiny
+    cfg = local._LEVELS["tiny"]
+    rows = res.tables["stadium_orders"]
+    keys = {(r["model_scale"], r["camera"], r["order"]) for r in rows}
+    assert keys == {(s, c, k) for s in cfg["scales"] for c in ("close", "wide")
+                    for k in range(cfg["orders"])} and len(rows) == len(keys)
+    for r in rows:
+        assert r["lost"] == 0 and r["step_cap_hits"] == 0, r
+        assert 0.5 < r["far_vs_without"] < 1.5, r
+        if r["order"] == 0:
+            main = {x["model"]: x for x in res.tables["stadium"] if x["mesh"] == "quality"
+                    and x["rays"] == "far" and x["model_scale"] == r["model_scale"]
+                    and x["camera"] == r["camera"]}
+            assert r["far_tets_with"] == pytest.approx(main["with"]["tets_per_ray"], rel=1e-9)
+            assert r["far_tets_without"] == pytest.approx(main["without"]["tets_per_ray"],
+                                                          rel=1e-9)
+            assert r["n_tets_with"] == main["with"]["n_tets"]
+    assert any("Equivalent inputs" in n for n in res.notes)
+
+
+def test_equivalent_surface_keeps_the_triangles_and_their_winding():
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=2)
+    e = local.equivalent_surface(m, 3)
+    assert not np.array_equal(e.faces, m.faces) and not np.array_equal(e.vertices, m.vertices)
+
+    def triangles(t):  # each triangle as its point triple, rotated to start at its least point
+        tri = np.asarray(t.vertices)[np.asarray(t.faces)]
+        out = []
+        for p in tri:
+            k = min(range(3), key=lambda i: tuple(p[i]))
+            out.append(tuple(map(tuple, np.roll(p, -k, axis=0))))
+        return sorted(out)
+
+    assert triangles(e) == triangles(m)           # same triangles, same cyclic order
+    assert e.is_watertight and e.volume == pytest.approx(m.volume, rel=1e-12)
+    flipped = trimesh.Trimesh(m.vertices, m.faces[:, ::-1], process=False)
+    assert triangles(flipped) != triangles(m)     # the comparison sees a winding change
 
 
 def test_cost_png_is_written(tiny):

@@ -70,12 +70,14 @@ REPLICATION_FOV = 30.0
 
 _LEVELS = {
     "tiny": dict(model="icosphere", scales=(1.0, 4.0), size=32, meshes=("quality", "cdt"),
-                 rep_model="icosphere-small", ks=(1, 4), rep_size=32, repeats=1),
+                 rep_model="icosphere-small", ks=(1, 4), rep_size=32, repeats=1, orders=3),
     "quick": dict(model="armadillo", scales=(1.0, 4.0), size=128, meshes=("quality", "cdt"),
-                  rep_model="elephant", ks=(1, 4, 16), rep_size=128, repeats=5),
+                  rep_model="elephant", ks=(1, 4, 16), rep_size=128, repeats=5, orders=3),
     "full": dict(model="armadillo", scales=(1.0, 4.0), size=384, meshes=("quality", "cdt"),
-                 rep_model="elephant", ks=(1, 4, 16, 64), rep_size=384, repeats=7),
+                 rep_model="elephant", ks=(1, 4, 16, 64), rep_size=384, repeats=7, orders=5),
 }
+# orders: how many equivalent inputs the ``stadium_orders`` table measures (the input as given,
+# then shuffled copies: TetGen's mesh of the same surfaces depends on their vertex and face order)
 
 _ANIMATION = None
 
@@ -200,6 +202,35 @@ def _tet_shells(mesh, center, radius):
     return out
 
 
+def equivalent_surface(mesh, seed: int):
+    """The same closed surface with its vertices and faces in a random order and each face's
+    vertices rotated cyclically (its winding kept): an equivalent input to a mesher.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    seed : int
+        Seed of the permutations (``numpy.random.default_rng``).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        The same triangles (as point triples, each in the same cyclic order) as ``mesh``.
+    """
+    import trimesh
+
+    rng = np.random.default_rng(seed)
+    v = np.asarray(mesh.vertices, float)
+    f = np.asarray(mesh.faces, np.int64)
+    perm = rng.permutation(len(v))          # new vertex k is old vertex perm[k]
+    new_id = np.empty(len(v), np.int64)
+    new_id[perm] = np.arange(len(v))
+    f = new_id[f[rng.permutation(len(f))]]
+    shift = rng.integers(0, 3, len(f))
+    f = np.take_along_axis(f, (np.arange(3)[None, :] + shift[:, None]) % 3, axis=1)
+    return trimesh.Trimesh(v[perm], f, process=False)
+
+
 # ----------------------------------------------------------------------------- part 1: stadium
 def _stadium_domain(surfaces, cameras):
     """The box the static scene requires for every camera (union of the required boxes)."""
@@ -302,6 +333,55 @@ def _stadium(cfg, progress):
                                                    runs["with"]["kd_nodes"],
                                                    runs["without"]["kd_nodes"])))
     return rows, bands, shells, panels
+
+
+def _stadium_orders(cfg, progress):
+    """The far-ray ratio of the quality mesh over equivalent inputs.
+
+    For each model size, the scene with and without the model is meshed ``cfg["orders"]``
+    times: as given (order 0, the ``stadium`` table's meshes), then with the model and the
+    stadium each replaced by ``equivalent_surface`` (seeds 1, 2, ...; the stadium-only scene gets
+    the same shuffled stadium).  Each camera renders both scenes once; the far rays are
+    classified as in ``_stadium``, from the stadium-only scene's hit distances (the walk's
+    here, equal to the kd-tree's to rounding).  The spread of the ratio over the orders is the
+    error bar of the ``stadium`` table's single-order ratios.
+    """
+    tis = _stadium_module()
+    rows = []
+    for scale in cfg["scales"]:
+        mm = None if cfg["model"] == "armadillo" else _model_mesh(cfg["model"])
+        with_m = tis.surfaces(scale, True, model_mesh=mm)
+        cameras = {"close": tis.camera(scale), "wide": WIDE_CAMERA}
+        domain = _stadium_domain(with_m, cameras.values())
+        model_v = np.asarray(with_m[0].vertices, float)
+        center = 0.5 * (model_v.min(axis=0) + model_v.max(axis=0))
+        radius = SPHERE_INFLATE * float(np.linalg.norm(model_v - center, axis=1).max())
+        for order in range(cfg["orders"]):
+            surfs = with_m if order == 0 else [equivalent_surface(m, order) for m in with_m]
+            meshes = {"with": _build_mesh(surfs, domain, True),
+                      "without": _build_mesh(surfs[1:], domain, True)}
+            for cam_name, (eye, target) in cameras.items():
+                cam = Camera(eye, target, fov_deg=STADIUM_FOV, width=cfg["size"],
+                             height=cfg["size"])
+                o, d = cam.rays()
+                res = {label: render(m, cam, shadows=False) for label, m in meshes.items()}
+                clear = ray_clearance(o, d, res["without"].depth.reshape(-1), center, radius)
+                far = clear > FAR_MARGIN * radius
+                tw = _mean(res["with"].steps.reshape(-1).astype(float), far)
+                to = _mean(res["without"].steps.reshape(-1).astype(float), far)
+                rows.append({
+                    "model_scale": scale, "camera": cam_name, "order": order,
+                    "n_tets_with": int(meshes["with"].n_tets),
+                    "n_tets_without": int(meshes["without"].n_tets),
+                    "far_fraction": float(far.mean()), "far_tets_with": tw,
+                    "far_tets_without": to, "far_vs_without": tw / to,
+                    "lost": int(res["with"].lost + res["without"].lost),
+                    "step_cap_hits": int(res["with"].step_cap_hits
+                                         + res["without"].step_cap_hits)})
+            _say(progress, f"stadium orders, model scale {scale:g}, order {order}: "
+                 f"{meshes['with'].n_tets:,} / {meshes['without'].n_tets:,} tets; far rays x"
+                 + ", x".join(f"{r['far_vs_without']:.2f}" for r in rows[-2:]))
+    return rows
 
 
 def _plot_stadium(panels, path):
@@ -464,7 +544,7 @@ def _span(values, fmt):
     return lo if lo == hi else f"{lo} to {hi}"
 
 
-def _notes(cfg, stadium, bands, shells, replication):
+def _notes(cfg, stadium, bands, shells, replication, orders=()):
     notes = []
     cases = len(cfg["scales"]) * 2
     for kind in cfg["meshes"]:
@@ -540,6 +620,21 @@ def _notes(cfg, stadium, bands, shells, replication):
                 "level full, Armadillo, TetGen 2.0 / 0), far rays cost x1.99 to 3.17 the "
                 "stadium-only tets: TetGen (`-Y`) keeps every floor triangle a single tet "
                 "face, so tets fanned out from the model's feet across the whole floor.")
+        if len({r["order"] for r in orders}) > 1:
+            cases = sorted({(r["model_scale"], r["camera"]) for r in orders})
+            spans = []
+            for sc_, cam_ in cases:
+                v = [r["far_vs_without"] for r in _pick(orders, model_scale=sc_, camera=cam_)]
+                spans.append(f"scale {sc_:g} {cam_}: x{_span(v, '.2f')}")
+            n_ord = len({r["order"] for r in orders})
+            allv = [r["far_vs_without"] for r in orders]
+            notes.append(
+                f"Equivalent inputs (`stadium_orders`): meshing the same surfaces in {n_ord} "
+                "vertex and face orders (the input as given, then shuffled with each face's "
+                "vertices rotated, `equivalent_surface`), the quality mesh's far rays cost "
+                f"x{_span(allv, '.2f')} the stadium-only tets ({'; '.join(spans)}): TetGen's "
+                "mesh, and so each single ratio above, depends on the order of its input by "
+                "about that much.")
         c_far = _pick(stadium, mesh="cdt", model="with", rays="far")
         if c_far:
             better = max(r["tets_vs_without"] for r in c_far) > worst
@@ -627,8 +722,9 @@ def run(level, out, progress=True) -> StudyResult:
     StudyResult
         ``tables``: ``stadium`` (per model scale, mesh kind, camera, with/without the model and
         ray group far/near/all), ``stadium_bands`` (costs by the rays' clearance from the
-        model), ``stadium_shells`` (tets by distance from the model) and ``replication`` (per
-        number of copies k).
+        model), ``stadium_shells`` (tets by distance from the model), ``stadium_orders`` (the
+        quality mesh's far-ray ratio over equivalent inputs: the same surfaces in other vertex
+        and face orders, ``equivalent_surface``) and ``replication`` (per number of copies k).
 
     Raises
     ------
@@ -646,12 +742,15 @@ def run(level, out, progress=True) -> StudyResult:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     stadium, bands, shells, panels = _stadium(cfg, progress)
+    orders = _stadium_orders(cfg, progress) if "quality" in cfg["meshes"] else []
     replication = _replication(cfg, progress)
     plots = [_plot_stadium(panels, out / "local_stadium_cost.png"),
              _plot_replication(replication, out / "local_replication.png")]
     res = StudyResult(name="local",
                       tables={"stadium": stadium, "stadium_bands": bands,
-                              "stadium_shells": shells, "replication": replication},
-                      plots=plots, notes=_notes(cfg, stadium, bands, shells, replication))
+                              "stadium_shells": shells, "stadium_orders": orders,
+                              "replication": replication},
+                      plots=plots, notes=_notes(cfg, stadium, bands, shells, replication,
+                                                orders))
     res.seconds = time.perf_counter() - t0
     return res
