@@ -1238,6 +1238,19 @@ def _orient_codes_f32(R2, P32, codes):
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _translated(P, o):
+    """P - o for points P (m, 3) float64 and a point o (3,): the same rounded differences as
+    numpy's broadcast subtraction, without its per-row loop of three (about 10x faster)."""
+    out = np.empty_like(P)
+    ox, oy, oz = o[0], o[1], o[2]
+    for i in range(P.shape[0]):
+        out[i, 0] = P[i, 0] - ox
+        out[i, 1] = P[i, 1] - oy
+        out[i, 2] = P[i, 2] - oz
+    return out
+
+
+@nb.njit(cache=True, error_model="numpy")
 def _bounds_absmax(P):
     """(min corner, max corner, max |coordinate|) of an (n, 3) point array, one pass."""
     lo = np.full(3, np.inf)

@@ -620,7 +620,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
             and n * EYE_FRAME_RAYS_PER_POINT >= len(pts)):
         # one origin: trace in its frame (the same numbers, one subtraction less per vertex)
         origins = np.ascontiguousarray(origins[0], dtype=np.float64)
-        pts = pts - origins
+        pts = _k._translated(pts, origins)
     searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
                                       dirs, start, start_face, ignore_tri, t_max, int(step_cap),
                                       seq, cull, hull, pt, pg, px,
