@@ -66,6 +66,8 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
     for c in prange(nth):
         full[c] = _coverage_chunk(P, F, M, c * k // nth, (c + 1) * k // nth, eye, B, tx, ty, w,
                                   h, rel, buf[c])
+    if full.sum() > 0:
+        return 1  # out is meaningless: nothing to OR or copy
     img = buf[0]
     if nth > 1:
         for q in prange(h * w):
@@ -75,7 +77,7 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
             img[q] = v
     if tile <= 0:
         out[:] = img
-        return 1 if full.sum() > 0 else 0
+        return 0
     npj = (w + ptile - 1) // ptile if ptile > 0 else 0
     for tb in prange((h + tile - 1) // tile):
         i0 = tb * tile
@@ -101,7 +103,7 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
             for i in range(i0, i1):
                 out[q:q + j1 - j0] = img[i * w + j0:i * w + j1]
                 q += j1 - j0
-    return 1 if full.sum() > 0 else 0
+    return 0
 
 
 @nb.njit(cache=True, error_model="numpy", nogil=True)

@@ -47,8 +47,10 @@ TILE_PREFIX_MAX = 4096
 
 #: float64 rays sharing one origin are traced with the points translated to it (one subtraction
 #: less per projected vertex, the same numbers) when there are at least 1/8 as many rays as
-#: points: below that the translation costs more than it saves.  Not in float32, whose hit
-#: distances subtract the float64 origin from the float32 vertex.
+#: points: below that the translation costs more than it saves (measured when it was numpy's
+#: subtraction; ``_walk_kernels._translated`` is 4-6x cheaper, so the break-even is lower now,
+#: not re-measured).  Not in float32, whose hit distances subtract the float64 origin from the
+#: float32 vertex.
 EYE_FRAME_RAYS_PER_POINT = 8
 
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
@@ -503,11 +505,14 @@ def camera_coverage(points, faces, camera, precision="float64", modes=None):
     return _camera_coverage(P, F, camera, precision, modes)
 
 
-def _camera_coverage(points, faces, camera, precision, modes=None, tile=0, prefix_tile=0):
+def _camera_coverage(points, faces, camera, precision, modes=None, tile=0, prefix_tile=0,
+                     chunks=None):
     """``camera_coverage`` without its input checks (render's frames are valid).  tile > 0:
     the mask in render's tile order of the rays (``render.tile_order(h, w, tile)``) instead of
     row-major; prefix_tile > 0 (a divisor of tile): also return the flags of the prefix tiles
-    holding a marked pixel, as ``tiles_covered`` gives them: (mask, flags), or (None, None)."""
+    holding a marked pixel, as ``tiles_covered`` gives them: (mask, flags), or (None, None).
+    chunks: the number of per-thread images ORed (default: the threads, at most
+    ``COVERAGE_CHUNKS``; any number gives the same mask)."""
     from . import _coverage_kernels as _ck
 
     P = np.ascontiguousarray(points, dtype=np.float64)
@@ -532,7 +537,8 @@ def _camera_coverage(points, faces, camera, precision, modes=None, tile=0, prefi
     M = _NO_COVERAGE_MODES if modes is None else np.ascontiguousarray(modes, np.int8)
     if _ck._coverage(P, F, M, eye, basis, tan_x, tan_y, w, h,
                      COVERAGE_SLACK * _UNIT_ROUNDOFF[precision],
-                     max(1, min(numba.get_num_threads(), COVERAGE_CHUNKS)), int(tile),
+                     max(1, min(numba.get_num_threads(), COVERAGE_CHUNKS)) if chunks is None
+                     else int(chunks), int(tile),
                      int(prefix_tile), out, act):
         return (None, None) if prefix_tile > 0 else None
     return (out, act) if prefix_tile > 0 else out
@@ -553,7 +559,9 @@ def _frame_coverage(topo, mesh, pts64, eye_tet, camera, precision, clear=None, t
 
 def tiles_covered(mask, height, width, tile):
     """(nt,) uint8: 1 for the image tiles (``tile`` x ``tile`` pixels, row by row) holding a
-    pixel of ``mask`` ((height * width,) uint8, row-major; ``camera_coverage``)."""
+    pixel of ``mask`` ((height * width,) uint8, row-major; ``camera_coverage``).  ``render``
+    gets these flags from the coverage kernel itself (``_camera_coverage``); this is their
+    reference, for tests and for row-major masks."""
     from . import _coverage_kernels as _ck
 
     out = np.zeros(-(-height // tile) * -(-width // tile), np.uint8)

@@ -497,35 +497,38 @@ def test_tiles_covered_matches_numpy():
 def test_coverage_in_tile_order_with_prefix_flags():
     """The coverage kernel's tile-order output (as render traces the rays) is the row-major
     mask permuted by ``tile_order``, and its prefix-tile flags are ``tiles_covered``'s, for
-    image sizes with partial tiles and with several threads' images ORed."""
-    import numba
-
+    image sizes with partial tiles, with 1 to 4 per-thread images ORed (whatever the threads
+    here), and for no triangles or one reaching the eye's plane."""
     from deformtet.render import tile_order
-    from deformtet.trace import _camera_coverage, camera_coverage, tiles_covered
+    from deformtet.trace import _camera_coverage, tiles_covered
 
     rng = np.random.default_rng(5)
     pts = rng.uniform(-1.0, 1.0, (300, 3))
     faces = rng.integers(0, 300, (60, 3))
     faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
                   & (faces[:, 0] != faces[:, 2])]
-    threads = numba.get_num_threads()
-    try:
-        for nth in sorted({1, threads}):
-            numba.set_num_threads(nth)
-            for h, w, tile, pt in ((40, 48, 16, 8), (37, 50, 16, 8), (5, 3, 16, 8),
-                                   (33, 17, 8, 4), (64, 64, 16, 16), (21, 30, 16, 0)):
-                cam = Camera([0.1, 0.2, 6.0], [0.0, 0.0, 0.0], fov_deg=30, width=w, height=h)
-                want = camera_coverage(pts, faces, cam)
-                assert 0 < want.sum() < h * w, (h, w)
-                got = _camera_coverage(pts, faces, cam, "float64", None, tile, pt)
-                mask, flags = got if pt else (got, None)
-                np.testing.assert_array_equal(mask, want[tile_order(h, w, tile)])
-                if pt:
-                    np.testing.assert_array_equal(flags, tiles_covered(want, h, w, pt))
-    finally:
-        numba.set_num_threads(threads)
+    for h, w, tile, pt in ((40, 48, 16, 8), (37, 50, 16, 8), (5, 3, 16, 8), (1, 1, 16, 8),
+                           (33, 17, 8, 4), (64, 64, 16, 16), (21, 30, 16, 0)):
+        cam = Camera([0.1, 0.2, 6.0], [0.0, 0.0, 0.0], fov_deg=30, width=w, height=h)
+        want = _camera_coverage(pts, faces, cam, "float64", chunks=1)  # one image, row-major
+        assert 0 < want.sum() <= h * w, (h, w)
+        assert h * w == 1 or want.sum() < h * w, (h, w)
+        for chunks in (1, 2, 3, 4):  # the triangles split into this many images, ORed
+            np.testing.assert_array_equal(
+                _camera_coverage(pts, faces, cam, "float64", chunks=chunks), want)
+            got = _camera_coverage(pts, faces, cam, "float64", None, tile, pt, chunks=chunks)
+            mask, flags = got if pt else (got, None)
+            np.testing.assert_array_equal(mask, want[tile_order(h, w, tile)])
+            if pt:
+                np.testing.assert_array_equal(flags, tiles_covered(want, h, w, pt))
     with pytest.raises(ValueError, match="multiple of it"):
         _camera_coverage(pts, faces, cam, "float64", None, 16, 6)
+    cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=20, height=18)
+    mask, flags = _camera_coverage(pts, np.empty((0, 3), np.int64), cam, "float64", None, 16, 8)
+    assert mask.shape == (360,) and not mask.any() and flags.shape == (9,) and not flags.any()
+    straddling = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 2.5]])
+    assert _camera_coverage(straddling, np.array([[0, 1, 2]]), cam, "float64", None, 16,
+                            8) == (None, None)
 
 
 def _pixel_ray_points(cam, rows, cols, depth):

@@ -139,7 +139,15 @@ def test_equivalent_inputs_table(tiny):
             assert r["far_tets_without"] == pytest.approx(main["without"]["tets_per_ray"],
                                                           rel=1e-9)
             assert r["n_tets_with"] == main["with"]["n_tets"]
-    assert any("Equivalent inputs" in n for n in res.notes)
+    # every order is another input: TetGen meshes each (the model scene and the stadium alone)
+    # differently (a property of these fixed seeds, which a missing or repeated shuffle breaks)
+    for scale in cfg["scales"]:
+        per = {r["order"]: r for r in rows if r["model_scale"] == scale and r["camera"] == "wide"}
+        assert len({per[k]["n_tets_with"] for k in per}) == cfg["orders"], per
+        assert len({per[k]["n_tets_without"] for k in per}) == cfg["orders"], per
+    note = next(n for n in res.notes if "Equivalent inputs" in n)
+    ratios = [r["far_vs_without"] for r in rows]
+    assert f"x{min(ratios):.2f} to {max(ratios):.2f}" in note, note
 
 
 def test_equivalent_surface_keeps_the_triangles_and_their_winding():
@@ -158,6 +166,14 @@ def test_equivalent_surface_keeps_the_triangles_and_their_winding():
         return sorted(out)
 
     assert triangles(e) == triangles(m)           # same triangles, same cyclic order
+    # back in the original vertex ids: the faces are reordered, and rotated
+    orig = {tuple(p): k for k, p in enumerate(np.asarray(m.vertices))}
+    back = np.array([[orig[tuple(p)] for p in np.asarray(e.vertices)[f]] for f in e.faces])
+    key = {tuple(np.roll(f, -int(np.argmin(f)))): k for k, f in enumerate(m.faces)}
+    where = [key[tuple(np.roll(f, -int(np.argmin(f))))] for f in back]
+    assert sorted(where) == list(range(len(m.faces))) and where != sorted(where)
+    shifts = [int(np.flatnonzero(m.faces[k] == f[0])[0]) for k, f in zip(where, back)]
+    assert set(shifts) == {0, 1, 2}
     assert e.is_watertight and e.volume == pytest.approx(m.volume, rel=1e-12)
     flipped = trimesh.Trimesh(m.vertices, m.faces[:, ::-1], process=False)
     assert triangles(flipped) != triangles(m)     # the comparison sees a winding change

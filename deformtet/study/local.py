@@ -566,17 +566,24 @@ def _notes(cfg, stadium, bands, shells, replication, orders=()):
     q_far = _pick(stadium, mesh="quality", model="with", rays="far")
     if q_far:
         worst = max(r["tets_vs_without"] for r in q_far)
+        # over the equivalent inputs too (``stadium_orders``: the same scenes in other orders)
+        worst_any = max([worst] + [r["far_vs_without"] for r in orders])
         deep = [b for b in _pick(bands, mesh="quality") if b["clearance_from_R"] == 8.0
                 and b["n_rays"] > 0]
-        if worst <= 1.25:
+        if worst_any <= 1.25:
+            also = (f" (within {100 * (worst_any - 1):.0f}% over the equivalent inputs of "
+                    "`stadium_orders`)" if worst_any > worst else "")
             notes.append(
                 f"With the quality mesh, far rays cost within {100 * (worst - 1):.0f}% of the "
-                "stadium-only tets: the walk's cost follows local, not global, complexity, as "
-                "the paper claims; the model's tets are paid by the rays near it.")
+                f"stadium-only tets{also}: the walk's cost follows local, not global, "
+                "complexity, as the paper claims; the model's tets are paid by the rays near "
+                "it.")
         else:
             notes.append(
                 "The paper's claim is therefore not reproduced in its strict form: with the "
-                f"quality mesh, far rays cost up to x{worst:.2f} the stadium-only tets. The "
+                f"quality mesh, far rays cost up to x{worst:.2f} the stadium-only tets"
+                + (f" (x{worst_any:.2f} over the equivalent inputs of `stadium_orders`)"
+                   if worst_any > worst else "") + ". The "
                 "excess is smaller than on near rays and falls with the rays' distance from "
                 "the model (`stadium_bands`), but it does not vanish inside the stadium"
                 + (": rays passing more than 8 R from the model still visit "
@@ -621,9 +628,8 @@ def _notes(cfg, stadium, bands, shells, replication, orders=()):
                 "stadium-only tets: TetGen (`-Y`) keeps every floor triangle a single tet "
                 "face, so tets fanned out from the model's feet across the whole floor.")
         if len({r["order"] for r in orders}) > 1:
-            cases = sorted({(r["model_scale"], r["camera"]) for r in orders})
             spans = []
-            for sc_, cam_ in cases:
+            for sc_, cam_ in sorted({(r["model_scale"], r["camera"]) for r in orders}):
                 v = [r["far_vs_without"] for r in _pick(orders, model_scale=sc_, camera=cam_)]
                 spans.append(f"scale {sc_:g} {cam_}: x{_span(v, '.2f')}")
             n_ord = len({r["order"] for r in orders})
