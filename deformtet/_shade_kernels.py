@@ -158,13 +158,12 @@ def shade_to_pixels(order, face, normals, ldir, lit, visible, use_visible, sid, 
 def surface_terms(face, bary, vid, pts, points, faces, dirs, light, normals, ldir, lit):
     """Per ray i of a walk: normals[i] (:func:`facing_normals`) and ldir[i] (the unit direction
     from the hit point, sum_k bary[i, k] pts[vid[i, k]], to the light) and lit[i] (a hit whose
-    viewer-facing normal faces the light), in one pass; 0 and False for a miss."""
+    viewer-facing normal faces the light), in one pass.  For a miss only lit[i] (False) is
+    written: its normals and ldir rows are never read (``shade_to_pixels`` gives it the
+    background), and most camera rays miss (their rows' writes were a third of the pass)."""
     for i in nb.prange(len(face)):
         f = face[i]
         if f < 0:
-            for c in range(3):
-                normals[i, c] = 0.0
-                ldir[i, c] = 0.0
             lit[i] = False
             continue
         nx, ny, nz = _facing_normal(points, faces, f, dirs[i, 0], dirs[i, 1], dirs[i, 2])

@@ -73,6 +73,15 @@ class Camera:
         object.__setattr__(self, "fov_deg", fov)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
+        # the basis, computed once (a frame asks for it several times; read-only arrays)
+        fwd = target - eye
+        fwd = fwd / np.linalg.norm(fwd)
+        right = np.cross(fwd, up)
+        right /= np.linalg.norm(right)
+        upv = np.cross(right, fwd)
+        for a in (fwd, right, upv):
+            a.flags.writeable = False
+        object.__setattr__(self, "_basis", (fwd, right, upv))
 
     @classmethod
     def framing(cls, points, direction=(0.0, 0.0, -1.0), *, up=(0.0, 1.0, 0.0), fov_deg=30.0,
@@ -119,13 +128,9 @@ class Camera:
 
     @property
     def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(forward, right, up): orthonormal, right-handed as right = forward x up."""
-        fwd = self.target - self.eye
-        fwd = fwd / np.linalg.norm(fwd)
-        right = np.cross(fwd, self.up)
-        right /= np.linalg.norm(right)
-        up = np.cross(right, fwd)
-        return fwd, right, up
+        """(forward, right, up): orthonormal, right-handed as right = forward x up (read-only
+        (3,) arrays, computed once per camera)."""
+        return self._basis
 
     def directions(self, pixels=None) -> np.ndarray:
         """Unit ray directions.
