@@ -57,7 +57,8 @@ class Camera:
             raise ValueError("eye and target coincide; put the target somewhere in front of the "
                              "eye")
         fwd = (target - eye) / np.linalg.norm(target - eye)
-        if np.linalg.norm(up) == 0 or np.linalg.norm(np.cross(fwd, up)) < 1e-9 * np.linalg.norm(up):
+        right = np.cross(fwd, up)
+        if np.linalg.norm(up) == 0 or np.linalg.norm(right) < 1e-9 * np.linalg.norm(up):
             raise ValueError(f"up {up.tolist()} is parallel to the view direction; pass another "
                              "up vector, e.g. up=(0, 0, 1)")
         fov = float(self.fov_deg)
@@ -74,9 +75,6 @@ class Camera:
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
         # the basis, computed once (a frame asks for it several times; read-only arrays)
-        fwd = target - eye
-        fwd = fwd / np.linalg.norm(fwd)
-        right = np.cross(fwd, up)
         right /= np.linalg.norm(right)
         upv = np.cross(right, fwd)
         for a in (fwd, right, upv):

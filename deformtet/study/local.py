@@ -241,18 +241,26 @@ def _stadium_domain(surfaces, cameras):
                      np.max([b[1] for b in boxes], axis=0)])
 
 
+def _stadium_case(cfg, tis, scale):
+    """One model size of the stadium scenes: (surfaces with the model, model first; cameras
+    {name: (eye, target)}; the domain, the same with and without the model; the centre and
+    radius of the model's inflated bounding sphere)."""
+    mm = None if cfg["model"] == "armadillo" else _model_mesh(cfg["model"])
+    with_m = tis.surfaces(scale, True, model_mesh=mm)
+    cameras = {"close": tis.camera(scale), "wide": WIDE_CAMERA}
+    domain = _stadium_domain(with_m, cameras.values())
+    model_v = np.asarray(with_m[0].vertices, float)
+    center = 0.5 * (model_v.min(axis=0) + model_v.max(axis=0))
+    radius = SPHERE_INFLATE * float(np.linalg.norm(model_v - center, axis=1).max())
+    return with_m, cameras, domain, center, radius
+
+
 def _stadium(cfg, progress):
     tis = _stadium_module()
     rows, bands, shells, panels = [], [], [], []
     for scale in cfg["scales"]:
-        mm = None if cfg["model"] == "armadillo" else _model_mesh(cfg["model"])
-        with_m = tis.surfaces(scale, True, model_mesh=mm)
+        with_m, cameras, domain, center, radius = _stadium_case(cfg, tis, scale)
         without_m = tis.surfaces(scale, False)
-        cameras = {"close": tis.camera(scale), "wide": WIDE_CAMERA}
-        domain = _stadium_domain(with_m, cameras.values())   # the same with and without
-        model_v = np.asarray(with_m[0].vertices, float)
-        center = 0.5 * (model_v.min(axis=0) + model_v.max(axis=0))
-        radius = SPHERE_INFLATE * float(np.linalg.norm(model_v - center, axis=1).max())
         for kind in cfg["meshes"]:
             meshes = {}
             for label, surfs in (("with", with_m), ("without", without_m)):
@@ -349,13 +357,7 @@ def _stadium_orders(cfg, progress):
     tis = _stadium_module()
     rows = []
     for scale in cfg["scales"]:
-        mm = None if cfg["model"] == "armadillo" else _model_mesh(cfg["model"])
-        with_m = tis.surfaces(scale, True, model_mesh=mm)
-        cameras = {"close": tis.camera(scale), "wide": WIDE_CAMERA}
-        domain = _stadium_domain(with_m, cameras.values())
-        model_v = np.asarray(with_m[0].vertices, float)
-        center = 0.5 * (model_v.min(axis=0) + model_v.max(axis=0))
-        radius = SPHERE_INFLATE * float(np.linalg.norm(model_v - center, axis=1).max())
+        with_m, cameras, domain, center, radius = _stadium_case(cfg, tis, scale)
         for order in range(cfg["orders"]):
             surfs = with_m if order == 0 else [equivalent_surface(m, order) for m in with_m]
             meshes = {"with": _build_mesh(surfs, domain, True),
