@@ -1240,8 +1240,8 @@ def _orient_codes_f32(R2, P32, codes):
 @nb.njit(cache=True, error_model="numpy")
 def _translated(P, o):
     """P - o for points P (m, 3) float64 and a point o (3,): the same rounded differences as
-    numpy's broadcast subtraction, without its per-row loop of three (4-6x faster: 0.04-0.06
-    against 0.24-0.29 ms for 40,056 points)."""
+    numpy's broadcast subtraction, without its per-row loop of three (for 40,056 points, the
+    two alternated with fresh outputs: 0.20-0.22 against 0.36-0.38 ms)."""
     out = np.empty_like(P)
     ox, oy, oz = o[0], o[1], o[2]
     for i in range(P.shape[0]):

@@ -48,7 +48,7 @@ TILE_PREFIX_MAX = 4096
 #: float64 rays sharing one origin are traced with the points translated to it (one subtraction
 #: less per projected vertex, the same numbers) when there are at least 1/8 as many rays as
 #: points: below that the translation costs more than it saves (measured when it was numpy's
-#: subtraction; ``_walk_kernels._translated`` is 4-6x cheaper, so the break-even is lower now,
+#: subtraction; ``_walk_kernels._translated`` is about 1.8x cheaper, so the break-even is lower,
 #: not re-measured).  Not in float32, whose hit distances subtract the float64 origin from the
 #: float32 vertex.
 EYE_FRAME_RAYS_PER_POINT = 8
