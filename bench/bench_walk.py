@@ -10,7 +10,8 @@ render()'s 16x16 tile order, the ray arrays permuted into that order and one sha
 as render() passes them; float64 also with render()'s tile prefixes, their per-frame
 computation included in the time), render()'s whole primary-ray path ("render() f64": the
 camera coverage cull and the tile prefixes; "render() f32": the coverage cull; their per-frame
-computation included) and Embree's trace of the same rays in the same order, with 1 thread and
+computation included; as in render(), the rays the coverage cull keeps take no early exit) and
+Embree's trace of the same rays in the same order, with 1 thread and
 with all threads. Reported per configuration: tets visited per ray (all rays, and rays that
 hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
 repeat, the figure least disturbed by other processes on a shared machine), rays per second and
@@ -117,9 +118,10 @@ def main(argv=None):
 
     def walk(prec, cull=None, cover=False):
         cv, _, t_c = coverage(prec) if cover else (None, None, 0.0)
+        if cull is None:  # with the coverage cull, no early exit (as render() traces)
+            cull = culls[prec] if cv is None else trace._no_cull(topo)
         r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
-                                  trace.DEFAULT_STEP_CAP,
-                                  cull=culls[prec] if cull is None else cull,
+                                  trace.DEFAULT_STEP_CAP, cull=cull,
                                   hull=hulls[prec] if cv is None else False, coverage=cv)
         r["seconds"] += t_c
         return r
@@ -131,13 +133,13 @@ def main(argv=None):
 
     def walk_prefix(cover=False):
         cv, act, t_c = coverage("float64", prefix_tiles=True) if cover else (None, None, 0.0)
+        cull = culls["float64"] if cv is None else trace._no_cull(topo)
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
-                                 args.size, PREFIX_TILE, culls["float64"], tiles=tiles,
-                                 active=act)
+                                 args.size, PREFIX_TILE, cull, tiles=tiles, active=act)
         t_p = time.perf_counter() - t_p
         r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
-                                  trace.DEFAULT_STEP_CAP, cull=culls["float64"],
+                                  trace.DEFAULT_STEP_CAP, cull=cull,
                                   hull=hulls["float64"] if cv is None else False, prefix=pf,
                                   coverage=cv)
         r["seconds"] += t_p + t_c
@@ -219,11 +221,12 @@ def main(argv=None):
         rw = results[(last, prec)][1]
         walked = rc["steps"] > 0
         hit_c = rc["face"] >= 0
+        # (a walked ray that misses takes no early exit here, so only the hits' steps agree)
         same_c = (np.array_equal(rc["face"], rw["face"]) and np.array_equal(rc["t"], rw["t"])
-                  and np.array_equal(rc["steps"][walked], rw["steps"][walked])
+                  and np.array_equal(rc["steps"][hit_c], rw["steps"][hit_c])
                   and np.array_equal(rc["status"][walked], rw["status"][walked]))
         print(f"render() {prec} (coverage cull{' + prefixes' if key == 'render64' else ''}): "
-              f"same faces, depths, and tets and status per walked ray, as the plain walk: "
+              f"same faces, depths and status, and tets per hit ray, as the plain walk: "
               f"{same_c}; {int((walked & ~hit_c).sum())} walked rays miss; "
               f"{int((~walked).sum())} rays not walked, {int((rw['steps'][~walked]).sum())} "
               f"steps saved ({rw['steps'][~walked].sum() / rw['steps'].sum() * 100:.1f}%)")

@@ -710,6 +710,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     pnt = PG[2]
     use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
+    use_tm = TM.shape[0] > 0  # early exit (an empty TM: every ray walks to its end)
     # one origin for every ray (a pinhole camera); in the eye's frame (compile-time) the points
     # are already translated to it
     shared = _eye_frame(origins) or origins.shape[0] == 1
@@ -802,7 +803,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             searched += 1
             t, f = _start_search(R2, NB, pts2, t0, okx, oky, okz, kx, ky, kz, sx, sy, sz,
                                  exact32)
-        rmask = _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+        rmask = _ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2]) if use_tm else np.uint32(0)
         if entered:
             # the carried face: ef as the face the tet across it leaves through, (a, c, b)
             ut = np.uint64(t0)
@@ -815,7 +816,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
             if t < 0:
                 done = ST_LOST
                 t = t0
-            elif TM[R2[t, 0]] & TM[R2[t, 1]] & TM[R2[t, 2]] & TM[R2[t, 3]] & rmask:
+            elif use_tm and TM[R2[t, 0]] & TM[R2[t, 1]] & TM[R2[t, 2]] & TM[R2[t, 3]] & rmask:
                 # the whole start tet is beyond, moving away
                 done = ST_MISS
             if done >= 0:
@@ -846,10 +847,19 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
                 X2, Y2 = _proj_at(P, i2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
             code = np.int64(R[rb + _U4 + uf])
             steps = 1
-        (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-         Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, ut,
-                     uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
-                     max(1, step_cap - npre), TM, rmask)
+        # two inlined copies of the walk: in the second the mask is the constant 0, so its
+        # early-exit test and the three mask loads per step fold away (3-5% of render()'s
+        # primary trace, whose walked rays almost all hit)
+        if use_tm:
+            (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+             Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps,
+                         ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
+                         max(1, step_cap - npre), TM, rmask)
+        else:
+            (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+             Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps,
+                         ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
+                         max(1, step_cap - npre), TM, np.uint32(0))
         steps += npre
         th = np.inf
         bp = bq = br = 0.0
@@ -890,7 +900,8 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     traced (a permutation of 0..n-1, e.g. image tiles so that neighbouring rays walk
     the same tets one after another); every output is indexed by ray, not by position in seq.
     TM (n_points,) uint32: early-exit masks per vertex (``_vertex_masks``; a face's are the AND
-    of its vertices'; all zero walks every ray to its end).  KD (26,) float64: the widened
+    of its vertices'; all zero, or an empty array, walks every ray to its end: the empty array
+    also skips the rays' direction masks and the test per step).  KD (26,) float64: the widened
     k-DOP of the constrained faces (``_kdop_bounds``), or an empty array for no k-DOP cull; a
     ray whose half-line misses it ends as a miss after 0 steps.  PT (nt, 3) int64: per image
     tile (``_tile_prefixes``) the tet its rays start their own walks in, the local face they
@@ -975,13 +986,15 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
     From the eye's tet t0, step while each sign the walk's step uses is certified for the whole
     tile (``_certified``) and the face stepped through is interior with no early-exit bits.
     out[j] = (tet, face, pre): the tet where the tile's rays start their own walks, the local
-    face they entered it through and the tets visited before it; (t0, -1, 0) when no step is
+    face they entered it through and the tets visited before it (TM as for ``_trace_rays``:
+    empty when the rays take no early exit); (t0, -1, 0) when no step is
     shared (the rays start at t0), and for the tiles with A[j] == 0 (A: (nt,) uint8, or empty
     for every tile): tiles whose rays are not walked.
     """
     R = R2.ravel()
     P = pts.ravel()
     nt = C.shape[0] // 4
+    use_tm = TM.shape[0] > 0  # TM empty: no early exit (the rays' walks take none)
     for j in prange(nt):
         c0 = 4 * j
         out[j, 0] = t0
@@ -1033,7 +1046,7 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
             xi = np.int64(R[8 * u + l0])
             yi = np.int64(R[8 * u + l1])
             zi = np.int64(R[8 * u + l2])
-            if (TM[xi] & TM[yi] & TM[zi] & tmask) != 0:
+            if use_tm and (TM[xi] & TM[yi] & TM[zi] & tmask) != 0:
                 break  # an early exit some ray of the tile may take: each ray decides
             # the walk's decision in u (see _walk): sigma(apex, x), then sigma(apex, y) or z
             s1 = _certified(P, ai, xi, ox, oy, oz, C, c0, TILE_MARGIN)

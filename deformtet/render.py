@@ -366,7 +366,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         a constrained triangle (:func:`deformtet.trace.camera_coverage`, once per frame); the
         others cannot hit anything and are misses with 0 tets visited
         (``counters["coverage_culled"]``); the k-DOP ray cull, which it subsumes, is then not
-        run.  The margin exceeds every rounding of the walk, so the results are the same; False
+        run, nor the early exit beyond the surfaces' box (the rays kept almost all hit; one that
+        misses walks on to the domain boundary, its tets counted in ``steps``).  The margin
+        exceeds every rounding of the walk, so the images, depths and faces are the same; False
         walks every ray (for measurements and tests).  No ray is culled when a triangle reaches
         the eye's plane.
 
@@ -434,6 +436,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             if cov is not None:
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))
             timings["coverage"] = time.perf_counter() - t0
+        # the rays the coverage cull keeps almost all hit: the early exit beyond the surfaces'
+        # k-DOP would only cost them its test (3-5% of the trace); the shadow rays keep it
+        walk_cull = cull if cov is None else _trace._no_cull(topo)
         prefix = None
         if used == "float64" and tile_prefix:
             # the tets every ray of a tile walks in common, certified once per tile
@@ -443,14 +448,15 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             corners = _tile_corners(h, w, PREFIX_TILE)
             prefix = _trace.tile_prefixes(topo, pts, camera.eye, eye_l[0],
                                           camera.directions(corners.reshape(-1)),
-                                          _corner_rows(len(corners)), w, PREFIX_TILE, cull,
+                                          _corner_rows(len(corners)), w, PREFIX_TILE,
+                                          walk_cull,
                                           tiles=_prefix_tile_of_ray(h, w), active=active)
             timings["tile_prefix"] = time.perf_counter() - t0
         r, retried, passed = _trace._trace_rays_full(
             topo, pts64, pts, used, bool(fallback), np.ascontiguousarray(camera.eye[None, :]),
             dirs, start, _trace._constant_rays(n, np.inf, np.float64), cap,
             pass_origin=not (clear and used == "float64"),
-            cull=cull,
+            cull=walk_cull,
             prefix=prefix, coverage=cov,
             hull=None if cov is None else False)  # the coverage cull subsumes the k-DOP's
         counters["float32_retried"] = retried

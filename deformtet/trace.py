@@ -348,13 +348,13 @@ def _take(origins, idx):
     return np.ascontiguousarray(origins[idx])
 
 
+_NO_MASKS = np.empty(0, np.uint32)
+
+
 def _no_cull(topo) -> np.ndarray:
-    """All-zero masks (no early exit), one shared array per topology (never written)."""
-    z = getattr(topo, "_zero_masks", None)
-    if z is None:
-        z = np.zeros(topo.n_points, np.uint32)
-        topo._zero_masks = z
-    return z
+    """No early-exit masks (an empty array: the kernels then skip the test, see
+    ``_walk_kernels._trace_rays``), for any topology."""
+    return _NO_MASKS
 
 
 def _auto_cull(topo, pts, n_rays):
@@ -418,9 +418,11 @@ def tile_prefixes(topo, pts, eye, eye_tet, dirs, corners, width, tile, cull, til
     tile's cone certainly walks (``_walk_kernels._tile_prefixes``), then its own.  tiles (n,)
     int64: when the rays to trace are not in pixel order, the tile of each (dirs stays in pixel
     order).  active (nt,) uint8: 0 for the tiles none of whose rays is walked (the coverage
-    cull), which get no prefix; None for every tile.  Returns the ``prefix`` argument of
-    ``_trace_prepared``: ((nt, 3) int64 (start tet, entry face, tets before it) per tile,
-    (width, tile, tiles per row), tiles or empty).
+    cull), which get no prefix; None for every tile.  cull: the early-exit masks the rays
+    will be traced with (``cull_masks``), or ``_no_cull(topo)`` for none (a prefix then never
+    stops at a face where some ray of its tile would exit early).  Returns the ``prefix``
+    argument of ``_trace_prepared``: ((nt, 3) int64 (start tet, entry face, tets before it) per
+    tile, (width, tile, tiles per row), tiles or empty).
     """
     out = np.empty((len(corners), 3), np.int64)
     c = np.ascontiguousarray(dirs[corners.reshape(-1)], dtype=np.float64)

@@ -639,6 +639,11 @@ def test_tile_prefix_stops_at_early_exit_bits(scene):
                                     np.full(topo.n_points, 2**26 - 1, np.uint32))
     assert free[:, 2].max() > 0
     assert (walled[:, 2] == 0).all() and (walled[:, 0] == eye_l[0]).all()
+    # no masks at all (an empty array, as render() passes with the coverage cull): the same
+    # prefixes as all-zero masks
+    none, _, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
+                                  tr._no_cull(topo))
+    np.testing.assert_array_equal(none, free)
 
 
 def test_tile_prefix_stops_at_the_first_flagged_face(scene, monkeypatch):

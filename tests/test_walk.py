@@ -416,20 +416,29 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, preci
         np.testing.assert_array_equal(row[key], ref[key], err_msg=key)
 
 
+def _box_rays(precision, seed, n=20000):
+    """A Kuhn grid whose constrained box fills 1/216 of the domain, and n random rays from
+    inside the domain: (topology, points, origins, directions, start tets)."""
+    from deformtet import trace as tr
+
+    mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
+    rng = np.random.default_rng(seed)
+    o = rng.uniform(3.3, 8.7, (n, 3))
+    d = unit(rng.normal(size=(n, 3)))
+    topo = tr._topology(mesh)
+    pts = topo.points(mesh, precision)
+    start, _ = tr._start_tets(topo, topo.points(mesh, "float64"), o)
+    return topo, pts, o, d, start
+
+
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     """Rays that leave the constrained faces' bounding box for good stop there as misses: every
     face and depth must equal those of the walk run to the domain boundary, with fewer tets."""
     from deformtet import trace as tr
 
-    mesh = kuhn_box_mesh(n=12, lo=5, hi=7)  # the constrained box fills 1/216 of the domain
-    rng = np.random.default_rng(8)
-    n = 20000
-    o = rng.uniform(3.3, 8.7, (n, 3))
-    d = unit(rng.normal(size=(n, 3)))
-    topo = tr._topology(mesh)
-    pts = topo.points(mesh, precision)
-    start, _ = tr._start_tets(topo, topo.points(mesh, "float64"), o)
+    topo, pts, o, d, start = _box_rays(precision, seed=8)
+    n = len(d)
     tmax = np.full(n, np.inf)
     masks = tr.cull_masks(topo, pts)
     assert masks.any()
@@ -449,6 +458,49 @@ def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     assert len(early) > 0
     far = o[early] + 100.0 * d[early]  # far along the ray: still outside the box on some axis
     assert ((far > hi) | (far < lo)).any(axis=1).all()
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_no_masks_walk_equals_the_all_zero_masks_walk(precision):
+    """Without early-exit masks (an empty array: the kernel's second copy of the walk, its mask
+    test folded away, and no direction masks) every output equals the walk given all-zero masks
+    (the first copy, testing each face and never exiting): rays starting inside tets, rays
+    passing through a given triangle, rays starting on a face (as shadow rays do) and rays
+    stopped by a small step cap; with the real masks the misses end earlier."""
+    from deformtet import trace as tr
+
+    topo, pts, o, d, start = _box_rays(precision, seed=9)
+    n = len(d)
+    zero = np.zeros(topo.n_points, np.uint32)
+    assert tr._no_cull(topo).shape == (0,)
+
+    def both(o, d, start, cap=tr.DEFAULT_STEP_CAP, **kw):
+        args = (topo, pts, precision, np.ascontiguousarray(o), np.ascontiguousarray(d), start,
+                np.full(len(d), np.inf), cap)
+        none = tr._trace_prepared(*args, cull=tr._no_cull(topo), hull=False, **kw)
+        zeros = tr._trace_prepared(*args, cull=zero, hull=False, **kw)
+        for key in tr._RAY_KEYS:
+            np.testing.assert_array_equal(none[key], zeros[key], err_msg=key)
+        return none
+
+    none = both(o, d, start)
+    cut = tr._trace_prepared(topo, pts, precision, o, d, start, np.full(n, np.inf),
+                             tr.DEFAULT_STEP_CAP, cull=tr.cull_masks(topo, pts), hull=False)
+    np.testing.assert_array_equal(cut["face"], none["face"])
+    assert (cut["steps"] < none["steps"]).sum() > 0.1 * n
+    hit = np.flatnonzero(none["face"] >= 0)
+    assert len(hit) > 1000
+    # through the first hit's triangle, on to the next one
+    through = both(o, d, start, ignore_tri=none["face"])
+    assert (through["face"][hit] != none["face"][hit]).mean() > 0.9
+    # a step cap most rays reach
+    capped = both(o, d, start, cap=4)
+    assert (capped["status"] == tr._k.ST_CAP).sum() > 0.3 * n
+    # from the hit point back into the tet the hit left through (the shadow rays' start)
+    ph = o[hit] + none["t"][hit, None] * d[hit]
+    back = both(ph, -d[hit], none["tet"][hit], start_face=none["lface"][hit].astype(np.int8),
+                ignore_tri=none["face"][hit])
+    assert (back["steps"] > 0).all() and (back["face"] >= 0).mean() > 0.3
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
