@@ -143,6 +143,12 @@ def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
     for f in range(f0, f1):
         if use_m and M[f] == 2:
             continue  # no side of it is in the eye's component: the walk never reaches it
+        if use_m and M[f] != 0:  # (before the projection: about half the triangles go here)
+            qmax = max(_qmax(P, F[f, 0], ex, ey, ez), _qmax(P, F[f, 1], ex, ey, ez),
+                       _qmax(P, F[f, 2], ex, ey, ez))
+            if _beyond(P, F[f, 0], F[f, 1], F[f, 2], ex, ey, ez, np.float64(M[f]),
+                       rel * (qmax + 2.0 * eye_max)):
+                continue  # reached only from the side the eye is not on
         z0, x0, y0, q0 = _cam(P, F[f, 0], ex, ey, ez, B)
         z1, x1, y1, q1 = _cam(P, F[f, 1], ex, ey, ez, B)
         z2, x2, y2, q2 = _cam(P, F[f, 2], ex, ey, ez, B)
@@ -150,9 +156,6 @@ def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
         qmax = max(q0, q1, q2)
         slack = rel * (qmax + 2.0 * eye_max)  # rel times max |p| + |eye| over the triangle
         near = NEAR_PLANE_REL * qmax + slack
-        if use_m and M[f] != 0 and _beyond(P, F[f, 0], F[f, 1], F[f, 2], ex, ey, ez,
-                                           np.float64(M[f]), slack):
-            continue  # reached only from the side the eye is not on
         if max(z0, z1, z2) < -near:
             continue  # wholly behind the eye: no forward ray comes within slack of it
         if zmin <= near:
@@ -254,10 +257,11 @@ def _beyond(P, ia, ib, ic, ex, ey, ez, sign, slack):
     qy = ey - ay
     qz = ez - az
     s = sign * ((uy * vz - uz * vy) * qx + (uz * vx - ux * vz) * qy + (ux * vy - uy * vx) * qz)
-    lu = math.sqrt(ux * ux + uy * uy + uz * uz)
-    lv = math.sqrt(vx * vx + vy * vy + vz * vz)
-    lw = math.sqrt((vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2)
-    L = max(lu, lv, lw)
+    if s <= 0.0:
+        return False  # the bound is not negative (the front faces end here, without a root)
+    # one root for the longest edge (a correctly rounded root is monotone: the same L)
+    L = math.sqrt(max(ux * ux + uy * uy + uz * uz, vx * vx + vy * vy + vz * vz,
+                      (vx - ux) ** 2 + (vy - uy) ** 2 + (vz - uz) ** 2))
     Q = math.sqrt(qx * qx + qy * qy + qz * qz)
     return s > 16.0 * slack * L * (Q + L) + 16.0 * _EPS * L * L * Q
 
@@ -268,6 +272,12 @@ def _edge(ca, ra, cb, rb, s, me):
     ex = cb - ca
     ey = rb - ra
     return s * ex, -s * ey, s * (ey * ca - ex * ra) + me
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _qmax(P, v, ex, ey, ez):
+    """The largest |coordinate| of point v from the eye (as ``_cam`` computes it)."""
+    return max(abs(P[v, 0] - ex), abs(P[v, 1] - ey), abs(P[v, 2] - ez))
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
