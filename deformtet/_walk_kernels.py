@@ -1265,6 +1265,37 @@ def _translated(P, o):
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _eye_clear(P, R2, t, e, rel):
+    """Whether point e (3,) lies inside tet t (records R2, points P (m, 3) float64) farther from
+    each face's plane than ``rel`` times the largest |coordinate| of e and t's vertices (see
+    ``trace._eye_clear_of_its_tet``); the same arithmetic as numpy's cross product, norm and
+    dot there, without their per-call overhead (0.3-0.4 ms a frame)."""
+    amax = max(abs(e[0]), abs(e[1]), abs(e[2]))
+    for q in range(4):
+        v = R2[t, q]
+        amax = max(amax, abs(P[v, 0]), abs(P[v, 1]), abs(P[v, 2]))
+    tol = rel * amax
+    for k in range(4):
+        a = R2[t, _FVA[k, 0]]
+        b = R2[t, _FVA[k, 1]]
+        c = R2[t, _FVA[k, 2]]
+        ux = P[b, 0] - P[a, 0]
+        uy = P[b, 1] - P[a, 1]
+        uz = P[b, 2] - P[a, 2]
+        vx = P[c, 0] - P[a, 0]
+        vy = P[c, 1] - P[a, 1]
+        vz = P[c, 2] - P[a, 2]
+        nx = uy * vz - uz * vy  # outward
+        ny = uz * vx - ux * vz
+        nz = ux * vy - uy * vx
+        nn = np.sqrt(nx * nx + ny * ny + nz * nz)
+        dist = -(nx * (e[0] - P[a, 0]) + ny * (e[1] - P[a, 1]) + nz * (e[2] - P[a, 2])) / nn
+        if not nn > 0.0 or dist <= tol:
+            return False
+    return True
+
+
+@nb.njit(cache=True, error_model="numpy")
 def _bounds_absmax(P):
     """(min corner, max corner, max |coordinate|) of an (n, 3) point array, one pass."""
     lo = np.full(3, np.inf)

@@ -450,17 +450,9 @@ def _eye_clear_of_its_tet(topo, pts64, eye_tet, eye, precision) -> bool:
     coverage modes assume.  The eye then lies on no constrained face, so no float64 camera ray
     hits a surface at its origin and ``render`` skips that continuation (the float32 walk's
     rounded eye may lie exactly in a triangle's plane, and it is run for it)."""
-    v = np.asarray(pts64, dtype=np.float64)[topo.rec[eye_tet, :4].astype(np.int64)]
-    e = np.asarray(eye, dtype=np.float64)
-    tol = 16.0 * COVERAGE_SLACK * _UNIT_ROUNDOFF[precision] * 2.0 * max(
-        float(np.abs(v).max()), float(np.abs(e).max()))
-    for k in range(4):
-        a, b, c = v[_k._FVA[k]]
-        n = np.cross(b - a, c - a)  # outward
-        nn = float(np.linalg.norm(n))
-        if not nn > 0.0 or -float(n @ (e - a)) / nn <= tol:
-            return False
-    return True
+    return bool(_k._eye_clear(np.ascontiguousarray(pts64, dtype=np.float64), topo.rec,
+                              int(eye_tet), np.ascontiguousarray(eye, dtype=np.float64),
+                              16.0 * COVERAGE_SLACK * _UNIT_ROUNDOFF[precision] * 2.0))
 
 
 def camera_coverage(points, faces, camera, precision="float64", modes=None):

@@ -482,6 +482,44 @@ def test_coverage_modes_only_for_an_eye_clear_of_its_tet(scene):
         assert clear == (eye == [1.25, 1.5, 1.75]), eye
 
 
+def test_eye_clear_threshold():
+    """An eye is clear of its tet when it lies farther than the tolerance (16 times the coverage
+    slack, relative to the largest coordinate) from every face's plane: eyes placed at 0.5 and
+    2 tolerances from one face of random tets (the other faces far) fall on either side of it;
+    a flat tet is never clear."""
+    from deformtet import trace as tr
+    from deformtet._walk_kernels import _FVA
+
+    rng = np.random.default_rng(5)
+    rel = 16.0 * tr.COVERAGE_SLACK * 2.0**-53 * 2.0
+    for _ in range(100):
+        p = rng.normal(size=(4, 3)) * 10.0 ** rng.uniform(-3, 3)
+        if np.linalg.det(p[1:] - p[0]) < 0:
+            p[[1, 2]] = p[[2, 1]]
+        mesh = TetMesh.from_tets(p, np.array([[0, 1, 2, 3]]), np.array([0]))
+        topo = tr._topology(mesh)
+        pts = topo.points(mesh, "float64")
+        v = pts[topo.rec[0, :4]]
+        k = rng.integers(4)
+        a, b, c = v[_FVA[k]]
+        n = np.cross(b - a, c - a)
+        n /= np.linalg.norm(n)  # outward
+        g = (a + b + c) / 3.0  # the face's centroid, then inwards
+        tol = rel * max(np.abs(v).max(), np.abs(g).max())
+        for f, want in ((0.5, False), (2.0, True)):
+            eye = g - f * tol * n
+            if want:  # far enough from the other three faces
+                other = v[k]
+                eye = g + 1e-3 * (other - g)
+                dist = -(eye - a) @ n
+                eye = eye + (f * tol - dist) * (-n)
+            assert tr._eye_clear_of_its_tet(topo, pts, 0, eye, "float64") == want, (f, k)
+    # a flat tet (no mesh holds one: the kernel on its record)
+    flat = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    rec = np.array([[0, 1, 2, 3, -1, -1, -1, -1]], np.int32)
+    assert not tr._k._eye_clear(flat, rec, 0, np.array([0.5, 0.5, 0.0]), rel)
+
+
 def test_tiles_covered_matches_numpy():
     from deformtet.trace import tiles_covered
 
