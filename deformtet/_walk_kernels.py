@@ -58,7 +58,23 @@ ST_CAP = 2
 ST_LOST = 3
 
 _STAR_MAX = 1024  # scratch size of the start search (tets in the stars of four vertices)
-_CHUNK = 64  # rays per parallel task: neighbouring pixels walk the same tets (cache reuse)
+#: Rays per parallel task of ``_trace_rays`` (``_chunk_size``): at most this many, halved down
+#: to ``_CHUNK_MIN`` while the rays would give fewer than ``_CHUNKS_PER_THREAD`` tasks per
+#: thread.  Each task is a call of ``_trace_chunk`` (about 120-230 ns of its own); on the
+#: benchmark's frame, 1,024 rays per task took 0.96x the trace time of 64 on one and on two
+#: threads (256 tasks against 4,096; scratch, the kernel's variants alternated, medians of
+#: 15-21).
+_CHUNK = 1024
+_CHUNK_MIN = 64
+_CHUNKS_PER_THREAD = 8
+
+
+def _chunk_size(n, threads):
+    """Rays per parallel task for n rays on this many threads (see ``_CHUNK``)."""
+    ch = _CHUNK
+    while ch > _CHUNK_MIN and n < ch * _CHUNKS_PER_THREAD * threads:
+        ch //= 2
+    return ch
 
 _JIT = dict(cache=True, error_model="numpy", nogil=True)
 
@@ -890,9 +906,10 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
-                step_cap, seq, TM, KD, PT, PG, PX, CV, out_t, out_face, out_steps, out_status,
-                out_tet, out_lface, out_bary, out_vid):
-    """Trace every ray (prange over chunks of rays writing disjoint outputs).
+                step_cap, seq, TM, KD, PT, PG, PX, CV, ch, out_t, out_face, out_steps,
+                out_status, out_tet, out_lface, out_bary, out_vid):
+    """Trace every ray (prange over chunks of ch rays, ``_chunk_size``, writing disjoint
+    outputs).
 
     origins (n, 3); (1, 3): one origin shared by all rays; or (3,): one shared origin, with
     float64 pts already translated to it (``pts - origin``: the walk's numbers are then the
@@ -922,12 +939,12 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     Returns (start searches, rays culled by the k-DOP).
     """
     n = dirs.shape[0]
-    nchunk = (n + _CHUNK - 1) // _CHUNK
+    nchunk = (n + ch - 1) // ch
     searched = np.zeros(nchunk, np.int64)
     culled = np.zeros(nchunk, np.int64)
     for c in prange(nchunk):
-        lo = c * _CHUNK
-        hi = min(n, lo + _CHUNK)
+        lo = c * ch
+        hi = min(n, lo + ch)
         searched[c], culled[c] = _trace_chunk(R, NB, pts, exact32, origins, dirs, start,
                                               start_face, ignore_tri, t_max, step_cap, seq, TM,
                                               KD, PT, PG, PX, CV, lo, hi, out_t, out_face,

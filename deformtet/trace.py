@@ -627,6 +627,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                                       dirs, start, start_face, ignore_tri, t_max, int(step_cap),
                                       seq, cull, hull, pt, pg, px,
                                       _NO_COVERAGE if coverage is None else coverage,
+                                      _k._chunk_size(n, numba.get_num_threads()),
                                       out_t, out_face, out_steps,
                                       out_status, out_tet, out_lface, out_bary, out_vid)
     sec = time.perf_counter() - t0

@@ -503,6 +503,32 @@ def test_no_masks_walk_equals_the_all_zero_masks_walk(precision):
     assert (back["steps"] > 0).all() and (back["face"] >= 0).mean() > 0.3
 
 
+def test_chunk_size_changes_no_result(monkeypatch):
+    """The rays' split into parallel tasks (``_chunk_size``) changes no output and drops no
+    ray: tasks of 1, 7 (a partial last one), 64 and 1,024 rays, and the default; the default
+    shrinks its tasks for few rays, down to 64."""
+    from deformtet import trace as tr
+    from deformtet import _walk_kernels as K
+
+    assert K._chunk_size(10**6, 2) == 1024 and K._chunk_size(16384, 2) == 1024
+    assert K._chunk_size(16383, 2) == 512 and K._chunk_size(100, 4) == 64
+    topo, pts, o, d, start = _box_rays("float64", seed=10, n=5000)
+
+    def run():
+        return tr._trace_prepared(topo, pts, "float64", o, d, start, np.full(len(d), np.inf),
+                                  tr.DEFAULT_STEP_CAP, hull=False)
+
+    ref = run()
+    assert (ref["steps"] > 0).mean() > 0.5 and (ref["face"] >= 0).mean() > 0.1
+    real = K._chunk_size
+    for ch in (1, 7, 64, 1024):
+        monkeypatch.setattr(K, "_chunk_size", lambda n, threads, ch=ch: ch)
+        got = run()
+        for key in tr._RAY_KEYS:
+            np.testing.assert_array_equal(got[key], ref[key], err_msg=f"{key}, {ch} rays")
+    monkeypatch.setattr(K, "_chunk_size", real)
+
+
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_early_exit_masks_widen_the_box(precision):
     """The early-exit bits (per vertex; a face's are the AND of its vertices') are set exactly
