@@ -1036,7 +1036,7 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
         # every corner has n_p . d < 0 by a margin (then so has every ray of the cone), 2p + 1
         # unless every corner has n_p . d > 0
         tmask = np.uint32(0)
-        for p in range(N_KDOP):
+        for p in range(N_KDOP if use_tm else 0):
             neg = True
             pos = True
             for c in range(c0, c0 + 4):
