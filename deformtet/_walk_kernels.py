@@ -727,6 +727,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
     use_tm = TM.shape[0] > 0  # early exit (an empty TM: every ray walks to its end)
+    shared_start = start.shape[0] == 1  # one start tet for every ray (a pinhole camera's)
     # one origin for every ray (a pinhole camera); in the eye's frame (compile-time) the points
     # are already translated to it
     shared = _eye_frame(origins) or origins.shape[0] == 1
@@ -752,7 +753,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         ukx = np.uint64(kx)
         uky = np.uint64(ky)
         ukz = np.uint64(kz)
-        t0 = np.int64(start[i])
+        t0 = np.int64(start[0] if shared_start else start[i])
         ef = np.int64(start_face[i])
         npre = 0
         if use_pre:  # the ray's tile (given, or from its row-major pixel) and its prefix
@@ -811,7 +812,7 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
                 break
             # a tile-prefix start its own signs do not confirm (not expected: the prefix is
             # certified): walk from the origin's tet instead
-            t0 = np.int64(start[i])
+            t0 = np.int64(start[0] if shared_start else start[i])
             ef = np.int64(start_face[i])
             npre = 0
         found = entered or f >= 0
@@ -931,7 +932,7 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     ends as a miss after 0 steps, and only its out_t, out_face, out_steps and out_status are
     written (its out_tet, out_lface, out_bary and out_vid are left as they were: they are read
     for hits only); or an empty array for no such cull.
-    start (n,): tet of each origin.  start_face (n,): -1, or the local face of ``start`` the ray
+    start (n,): tet of each origin, or (1,): one start tet for every ray.  start_face (n,): -1, or the local face of ``start`` the ray
     starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
     passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
     misses.  out_tet / out_lface: tet and local face of the last exit (the hit face);

@@ -410,13 +410,13 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         _, eye_l = _trace._start_tets(topo, pts64, camera.eye[None, :], start_tet)
         eye_tet = int(topo.tet_new2old[eye_l[0]])
         timings["locate"] = time.perf_counter() - t0
-        cull = _trace.cull_masks(topo, pts)  # early exit beyond the surfaces' k-DOP, per frame
+        cull = None  # the early-exit masks beyond the surfaces' k-DOP, once a trace needs them
         # the rays in tile order: neighbouring rays walk the same tets one after another, and the
         # kernel reads and writes its arrays in order (scattered writes cost 11% of the trace);
         # every per-ray array stays in tile order until the results are put back in pixel order
         order = _tile_order_writable(h, w)
         dirs = camera.directions(order)
-        start = np.full(n, eye_l[0], dtype=np.int64)
+        start = np.full(1, eye_l[0], dtype=np.int64)  # every camera ray starts in the eye's tet
         cov = None
         active = None
         # an eye inside its tet, clear of its faces by far more than any rounding, lies on no
@@ -438,6 +438,8 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             timings["coverage"] = time.perf_counter() - t0
         # the rays the coverage cull keeps almost all hit: the early exit beyond the surfaces'
         # k-DOP would only cost them its test (3-5% of the trace); the shadow rays keep it
+        if cov is None:
+            cull = _trace.cull_masks(topo, pts)
         walk_cull = cull if cov is None else _trace._no_cull(topo)
         prefix = None
         if used == "float64" and tile_prefix:

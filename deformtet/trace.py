@@ -580,7 +580,8 @@ def _constant_rays(n, value, dtype):
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
                     ignore_tri=None, seq=None, cull=None, hull=None, prefix=None, coverage=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared; float64 rays with one origin are
-    traced in its frame, ``EYE_FRAME_RAYS_PER_POINT``); seq: tracing order or None;
+    traced in its frame, ``EYE_FRAME_RAYS_PER_POINT``); start (n,) or (1,) (one start tet for
+    every ray); seq: tracing order or None;
     cull: the vertices' early-exit masks for pts (``cull_masks``), None to compute them, False to
     walk every ray to its end (for measurements and tests; this also turns the k-DOP cull off);
     hull: the k-DOP for these points and origins (``kdop_bounds``), None to compute it, False for
@@ -590,6 +591,8 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     in the rays' order); such a ray's "tet", "lface", "bary" and "vid" entries are left
     unwritten (they are read for hits only)."""
     n = len(dirs)
+    if len(start) not in (1, n):  # the kernel reads start[0] or start[i] unchecked
+        raise ValueError(f"start must hold one tet or one per ray ({n}), got {len(start)}")
     if seq is None:
         seq = _constant_rays(n, "iota", np.int64)
     elif len(seq) != n:  # the kernel reads seq[0:n] unchecked
@@ -732,7 +735,8 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
         if len(idx):
             sub, _, p2 = _trace_rays_full(
                 topo, pts64, pts64, "float64", False, _take(origins, idx),
-                np.ascontiguousarray(dirs[idx]), start[idx], t_max[idx], step_cap,
+                np.ascontiguousarray(dirs[idx]), start if len(start) == 1 else start[idx],
+                t_max[idx], step_cap,
                 None if start_face is None else start_face[idx],
                 None if ignore_tri is None else ignore_tri[idx], pass_origin,
                 cull=False if cull is False else None,

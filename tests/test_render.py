@@ -302,13 +302,16 @@ def test_tile_prefixes_on_a_degenerate_lattice():
 
 def _same_render_culled(got, full):
     """got culls rays that full walks: the same image, faces, depths and shadows; the same
-    steps wherever got walked, and only misses where it did not; the same counts of step-cap
-    hits, lost rays and float32 retries among the rays it walked."""
+    steps wherever got walked to a hit (a walked miss takes no early exit in got: at least as
+    many), and only misses where it did not walk; the same counts of step-cap hits, lost rays
+    and float32 retries among the rays it walked."""
     for key in ("face", "depth", "image"):
         np.testing.assert_array_equal(getattr(got, key), getattr(full, key), err_msg=key)
     np.testing.assert_array_equal(got.shadowed, full.shadowed)
     walked = got.steps > 0
-    np.testing.assert_array_equal(got.steps[walked], full.steps[walked])
+    hit = got.face >= 0
+    np.testing.assert_array_equal(got.steps[walked & hit], full.steps[walked & hit])
+    assert (got.steps[walked & ~hit] >= full.steps[walked & ~hit]).all()
     assert (full.face[~walked] < 0).all()
     assert got.lost == full.lost and got.step_cap_hits <= full.step_cap_hits
     assert got.counters["float32_retried"] <= full.counters["float32_retried"]

@@ -388,8 +388,9 @@ def test_deformed_frame_and_t_max(sphere_scene):
 def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, precision,
                                                              monkeypatch):
     """The kernel's tracing order (render() traces camera rays tile by tile) and a single shared
-    origin, given as one row or as the eye's frame (the points translated to it), must give, ray
-    by ray, exactly what tracing in input order with one origin per ray gives."""
+    origin, given as one row or as the eye's frame (the points translated to it), and a single
+    shared start tet, must give, ray by ray, exactly what tracing in input order with one origin
+    and one start tet per ray gives."""
     from deformtet import trace as tr
 
     rng = np.random.default_rng(21)
@@ -410,10 +411,24 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, preci
     monkeypatch.setattr(tr, "EYE_FRAME_RAYS_PER_POINT", 0)  # one origin row, not translated
     row = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
                              tr.DEFAULT_STEP_CAP, seq=perm)
+    one = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start[:1], tmax,
+                             tr.DEFAULT_STEP_CAP, seq=perm)
     assert (ref["face"] >= 0).mean() > 0.3 and (ref["face"] < 0).mean() > 0.05
     for key in tr._RAY_KEYS:
         np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
         np.testing.assert_array_equal(row[key], ref[key], err_msg=key)
+        np.testing.assert_array_equal(one[key], ref[key], err_msg=key)
+    if precision == "float32":  # the float64 retry of capped rays, with one shared start tet
+        pts64 = topo.points(sphere_scene, "float64")
+        runs = [tr._trace_rays_full(topo, pts64, pts, "float32", True, eye[None, :].copy(), d, s,
+                                    tmax, 3)
+                for s in (start, start[:1])]
+        assert runs[0][1] > 100 and runs[1][1] == runs[0][1]  # rays retried
+        for key in tr._RAY_KEYS:
+            np.testing.assert_array_equal(runs[1][0][key], runs[0][0][key], err_msg=key)
+    with pytest.raises(ValueError, match="start must hold one tet or one per ray"):
+        tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start[:2], tmax,
+                           tr.DEFAULT_STEP_CAP)
 
 
 def _box_rays(precision, seed, n=20000):
