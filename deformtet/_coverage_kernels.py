@@ -290,7 +290,7 @@ def _cam(P, v, ex, ey, ez, B):
     return (qx * B[0, 0] + qy * B[0, 1] + qz * B[0, 2],
             qx * B[1, 0] + qy * B[1, 1] + qz * B[1, 2],
             qx * B[2, 0] + qy * B[2, 1] + qz * B[2, 2],
-            max(abs(qx), abs(qy), abs(qz)))
+            _qmax(P, v, ex, ey, ez))
 
 
 @nb.njit(cache=True, error_model="numpy")

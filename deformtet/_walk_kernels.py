@@ -603,14 +603,15 @@ _UFV2 = np.uint64(_FV2)
 
 @nb.njit(inline="always", **_JIT)
 def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, ut, uf, i0, X0,
-          Y0, i1, X1, Y1, i2, X2, Y2, ign, step_cap, TM, rmask):
+          Y0, i1, X1, Y1, i2, X2, Y2, ign, step_cap, early, TM, rmask):
     """Walk on from the face code ``code`` (the tet entered and the local face it is entered
     through, or a constrained or boundary code), having visited ``steps`` tets, the last of them
     ut, left through its local face uf: the face (i0, i1, i2) in ut's outward order, with its
     projected coordinates (the carried face).
 
-    R and P are the flat record and point arrays.  TM (per vertex) and rmask (the ray's) are
-    the early-exit masks (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a
+    R and P are the flat record and point arrays.  early: whether the walk takes the early exit
+    (a constant at each call site: without it the test and TM's loads are not compiled in, and
+    TM may be empty); TM (per vertex) and rmask (the ray's) are the early-exit masks (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a
     face (the carried face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the
     constrained faces' box that it moves away from, so nothing is left to hit (a miss).
     Returns (status, tri, tet, local face, steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2) where
@@ -627,7 +628,7 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
             ut = uc >> _U2
             k = uc & _U3
             steps += 1
-            if TM[i0] & TM[i1] & TM[i2] & rmask:
+            if early and TM[i0] & TM[i1] & TM[i2] & rmask:
                 code = -1  # entered beyond the constrained faces' box for good: a miss
                 break
             # entry face of ut = local face k; its outward order (x, y, z) is a rotation of the
@@ -864,19 +865,19 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
                 X2, Y2 = _proj_at(P, i2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
             code = np.int64(R[rb + _U4 + uf])
             steps = 1
-        # two inlined copies of the walk: in the second the mask is the constant 0, so its
-        # early-exit test and the three mask loads per step fold away (3-5% of render()'s
-        # primary trace, whose walked rays almost all hit)
+        # two inlined copies of the walk: the second has no early exit (its test and the
+        # three mask loads per step are not compiled in: 3-5% of render()'s primary trace,
+        # whose walked rays almost all hit)
         if use_tm:
             (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
              Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps,
                          ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
-                         max(1, step_cap - npre), TM, rmask)
+                         max(1, step_cap - npre), True, TM, rmask)
         else:
             (status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
              Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps,
                          ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
-                         max(1, step_cap - npre), TM, np.uint32(0))
+                         max(1, step_cap - npre), False, TM, np.uint32(0))
         steps += npre
         th = np.inf
         bp = bq = br = 0.0
@@ -1286,8 +1287,9 @@ def _translated(P, o):
 def _eye_clear(P, R2, t, e, rel):
     """Whether point e (3,) lies inside tet t (records R2, points P (m, 3) float64) farther from
     each face's plane than ``rel`` times the largest |coordinate| of e and t's vertices (see
-    ``trace._eye_clear_of_its_tet``); the same arithmetic as numpy's cross product, norm and
-    dot there, without their per-call overhead (0.3-0.4 ms a frame)."""
+    ``trace._eye_clear_of_its_tet``): the formula of the numpy code it replaced, without its
+    small-array calls (0.3-0.4 ms a frame); not bit for bit, since numpy's norm and dot may
+    round differently by a few units of roundoff, far below the tolerance."""
     amax = max(abs(e[0]), abs(e[1]), abs(e[2]))
     for q in range(4):
         v = R2[t, q]

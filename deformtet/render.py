@@ -348,6 +348,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         Where locating the eye starts (e.g. last frame's ``eye_tet``).
     step_cap : int, optional
         Tets per ray before a ray is stopped and counted (default ``trace.DEFAULT_STEP_CAP``).
+        With the coverage cull, a camera ray it keeps that misses walks on to the domain
+        boundary (no early exit): with a small cap it may count as a step-cap hit where
+        ``coverage=False`` would not.
     cost_vmax : float
         Top of the cost colour scale.
     fallback : {True, False, "rays"}

@@ -352,8 +352,8 @@ _NO_MASKS = np.empty(0, np.uint32)
 
 
 def _no_cull(topo) -> np.ndarray:
-    """No early-exit masks (an empty array: the kernels then skip the test, see
-    ``_walk_kernels._trace_rays``), for any topology."""
+    """No early-exit masks: an empty array (the kernels then compile the test out, see
+    ``_walk_kernels._trace_rays``), the same for every topology (topo is not read)."""
     return _NO_MASKS
 
 

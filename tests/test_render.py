@@ -303,8 +303,9 @@ def test_tile_prefixes_on_a_degenerate_lattice():
 def _same_render_culled(got, full):
     """got culls rays that full walks: the same image, faces, depths and shadows; the same
     steps wherever got walked to a hit (a walked miss takes no early exit in got: at least as
-    many), and only misses where it did not walk; the same counts of step-cap hits, lost rays
-    and float32 retries among the rays it walked."""
+    many), and only misses where it did not walk; the same lost rays, and no more step-cap
+    hits and float32 retries than full's and got's walked misses (which may reach a small
+    cap)."""
     for key in ("face", "depth", "image"):
         np.testing.assert_array_equal(getattr(got, key), getattr(full, key), err_msg=key)
     np.testing.assert_array_equal(got.shadowed, full.shadowed)
@@ -313,8 +314,9 @@ def _same_render_culled(got, full):
     np.testing.assert_array_equal(got.steps[walked & hit], full.steps[walked & hit])
     assert (got.steps[walked & ~hit] >= full.steps[walked & ~hit]).all()
     assert (full.face[~walked] < 0).all()
-    assert got.lost == full.lost and got.step_cap_hits <= full.step_cap_hits
-    assert got.counters["float32_retried"] <= full.counters["float32_retried"]
+    kept_miss = int((walked & ~hit).sum())  # they may reach a small step cap
+    assert got.lost == full.lost and got.step_cap_hits <= full.step_cap_hits + kept_miss
+    assert got.counters["float32_retried"] <= full.counters["float32_retried"] + kept_miss
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
@@ -393,6 +395,15 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     got = render(mesh, cam, shadows=False, precision="float32")
     _same_render_culled(got, f32)
     assert got.counters["coverage_culled"] > 0
+    # the edge moved 2 d_t farther: the float32 walk misses there too, but the cull (its
+    # margin) keeps those rays, which then walk on to the domain boundary (no early exit)
+    mesh = TetMesh.from_tets(pts + [x_e - 5.0 + 2.0 * d_t * (5.0 - eye_z), 0.0, 0.0], tets,
+                             labels)
+    f32 = render(mesh, cam, shadows=False, precision="float32", coverage=False)
+    got = render(mesh, cam, shadows=False, precision="float32")
+    _same_render_culled(got, f32)
+    kept_miss = (got.steps > 0) & (got.face < 0)
+    assert kept_miss.sum() >= 10 and (got.steps[kept_miss] > f32.steps[kept_miss]).any()
 
 
 def test_coverage_modes_follow_the_eye_component(scene):
@@ -487,9 +498,9 @@ def test_coverage_modes_only_for_an_eye_clear_of_its_tet(scene):
 
 def test_eye_clear_threshold():
     """An eye is clear of its tet when it lies farther than the tolerance (16 times the coverage
-    slack, relative to the largest coordinate) from every face's plane: eyes placed at 0.5 and
-    2 tolerances from one face of random tets (the other faces far) fall on either side of it;
-    a flat tet is never clear."""
+    slack, relative to the largest coordinate) from every face's plane: eyes placed at 0.9 and
+    1.1 tolerances from one face of random tets (the other faces far) fall on either side of it;
+    a flat tet, and one with a degenerate face, is never clear."""
     from deformtet import trace as tr
     from deformtet._walk_kernels import _FVA
 
@@ -509,7 +520,7 @@ def test_eye_clear_threshold():
         n /= np.linalg.norm(n)  # outward
         g = (a + b + c) / 3.0  # the face's centroid, then inwards
         tol = rel * max(np.abs(v).max(), np.abs(g).max())
-        for f, want in ((0.5, False), (2.0, True)):
+        for f, want in ((0.9, False), (1.1, True)):
             eye = g - f * tol * n
             if want:  # far enough from the other three faces
                 other = v[k]
@@ -517,10 +528,16 @@ def test_eye_clear_threshold():
                 dist = -(eye - a) @ n
                 eye = eye + (f * tol - dist) * (-n)
             assert tr._eye_clear_of_its_tet(topo, pts, 0, eye, "float64") == want, (f, k)
-    # a flat tet (no mesh holds one: the kernel on its record)
-    flat = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    # flat tets, one with three collinear vertices (no mesh holds them: the kernel on their
+    # records), with the eye in their plane and beside it
     rec = np.array([[0, 1, 2, 3, -1, -1, -1, -1]], np.int32)
-    assert not tr._k._eye_clear(flat, rec, 0, np.array([0.5, 0.5, 0.0]), rel)
+    for p, axis in (([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], 2),
+                    ([[1.0, 0, 0], [0, 0, 0], [0, 0, 1], [0, 0, 2]], 1)):
+        p = np.array(p)
+        for off in (0.0, 0.1, -0.1):
+            eye = p.mean(axis=0)
+            eye[axis] += off
+            assert not tr._k._eye_clear(p, rec, 0, eye, rel)
 
 
 def test_tiles_covered_matches_numpy():

@@ -535,13 +535,11 @@ def test_chunk_size_changes_no_result(monkeypatch):
 
     ref = run()
     assert (ref["steps"] > 0).mean() > 0.5 and (ref["face"] >= 0).mean() > 0.1
-    real = K._chunk_size
     for ch in (1, 7, 64, 1024):
         monkeypatch.setattr(K, "_chunk_size", lambda n, threads, ch=ch: ch)
         got = run()
         for key in tr._RAY_KEYS:
             np.testing.assert_array_equal(got[key], ref[key], err_msg=f"{key}, {ch} rays")
-    monkeypatch.setattr(K, "_chunk_size", real)
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
