@@ -1,0 +1,42 @@
+"""The walk's kernels index no array out of bounds: a trace and a render run in a subprocess
+with numba's bounds checking on (``NUMBA_BOUNDSCHECK=1``, its own empty cache, so every kernel
+is compiled with the checks).  The shipped kernels run without checks, so an out-of-bounds read
+that an optimisation happens to remove (an early-exit test on an empty mask array, say) would
+otherwise go unseen.  float64 only: the float32 paths compile the same indexing (about 35 s
+more)."""
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent("""
+    import numpy as np
+    from deformtet import TetMesh, intersect, render
+    from deformtet.camera import Camera
+    from deformtet.study.extremes import kuhn_lattice
+
+    pts, tets = kuhn_lattice(6)
+    cen = pts[tets].mean(axis=1)
+    mesh = TetMesh.from_tets(pts, tets, ((cen > 2) & (cen < 4)).all(axis=1).astype(int))
+    rng = np.random.default_rng(0)
+    o = rng.uniform(0.5, 5.5, (500, 3))
+    d = rng.normal(size=(500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for early_exit in (True, False):  # with the masks, and with none (an empty array)
+        r = intersect(mesh, o, d, early_exit=early_exit)
+        assert r.lost == 0 and (r.face >= 0).any()
+    cam = Camera([3.0, 3.2, 5.7], [3.0, 3.0, 3.0], fov_deg=50, width=24, height=24)
+    for coverage in (True, False):  # no masks for the kept camera rays; masks for all
+        img = render(mesh, cam, coverage=coverage)
+        assert img.lost == 0 and (img.face >= 0).any() and img.counters["shadow_rays"] > 0
+    print("bounds ok")
+""")
+
+
+def test_kernels_within_bounds(tmp_path):
+    env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": str(tmp_path / "numba"),
+           "PYTHONPATH": os.pathsep.join([os.path.dirname(os.path.dirname(__file__)),
+                                          os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0 and "bounds ok" in out.stdout, out.stderr[-3000:]
