@@ -611,8 +611,9 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
 
     R and P are the flat record and point arrays.  early: whether the walk takes the early exit
     (a constant at each call site: without it the test and TM's loads are not compiled in, and
-    TM may be empty); TM (per vertex) and rmask (the ray's) are the early-exit masks (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a
-    face (the carried face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the
+    TM may be empty); TM (per vertex) and rmask (the ray's) are the early-exit masks
+    (``_vertex_masks``, ``_ray_cull_mask``): a ray entering a tet through a face (the carried
+    face) with ``TM[i0] & TM[i1] & TM[i2] & rmask`` is beyond a plane of the
     constrained faces' box that it moves away from, so nothing is left to hit (a miss).
     Returns (status, tri, tet, local face, steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2) where
     (i0, i1, i2) is the last exit face in the outward order of ``tet`` with its projected
@@ -933,9 +934,10 @@ def _trace_rays(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tr
     ends as a miss after 0 steps, and only its out_t, out_face, out_steps and out_status are
     written (its out_tet, out_lface, out_bary and out_vid are left as they were: they are read
     for hits only); or an empty array for no such cull.
-    start (n,): tet of each origin, or (1,): one start tet for every ray.  start_face (n,): -1, or the local face of ``start`` the ray
-    starts on and enters through (shadow rays).  ignore_tri (n,): a surface triangle the ray
-    passes through (its own face, for shadow rays), or -1.  t_max (n,): farther hits become
+    start (n,): tet of each origin, or (1,): one start tet for every ray.  start_face (n,): -1,
+    or the local face of ``start`` the ray starts on and enters through (shadow rays).
+    ignore_tri (n,): a surface triangle the ray passes through (its own face, for shadow rays),
+    or -1.  t_max (n,): farther hits become
     misses.  out_tet / out_lface: tet and local face of the last exit (the hit face);
     out_bary / out_vid: barycentrics and vertex ids of the hit face in that tet's outward order.
     Returns (start searches, rays culled by the k-DOP).
@@ -1006,9 +1008,9 @@ def _tile_prefixes(R2, pts, ox, oy, oz, t0, C, TM, A, max_steps, out):
     tile (``_certified``) and the face stepped through is interior with no early-exit bits.
     out[j] = (tet, face, pre): the tet where the tile's rays start their own walks, the local
     face they entered it through and the tets visited before it (TM as for ``_trace_rays``:
-    empty when the rays take no early exit); (t0, -1, 0) when no step is
-    shared (the rays start at t0), and for the tiles with A[j] == 0 (A: (nt,) uint8, or empty
-    for every tile): tiles whose rays are not walked.
+    empty when the rays take no early exit); (t0, -1, 0) when no step is shared (the rays start
+    at t0), and for the tiles with A[j] == 0 (A: (nt,) uint8, or empty for every tile): tiles
+    whose rays are not walked.
     """
     R = R2.ravel()
     P = pts.ravel()

@@ -442,8 +442,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         # the rays the coverage cull keeps almost all hit: the early exit beyond the surfaces'
         # k-DOP would only cost them its test (3-5% of the trace); the shadow rays keep it
         if cov is None:
-            cull = _trace.cull_masks(topo, pts)
-        walk_cull = cull if cov is None else _trace._no_cull(topo)
+            cull = walk_cull = _trace.cull_masks(topo, pts)
+        else:
+            walk_cull = _trace._no_cull(topo)
         prefix = None
         if used == "float64" and tile_prefix:
             # the tets every ray of a tile walks in common, certified once per tile
