@@ -1290,7 +1290,7 @@ def _eye_clear(P, R2, t, e, rel):
     """Whether point e (3,) lies inside tet t (records R2, points P (m, 3) float64) farther from
     each face's plane than ``rel`` times the largest |coordinate| of e and t's vertices (see
     ``trace._eye_clear_of_its_tet``): the formula of the numpy code it replaced, without its
-    small-array calls (0.3-0.4 ms a frame); not bit for bit, since numpy's norm and dot may
+    small-array calls (about 0.1 ms a frame); not bit for bit, since numpy's norm and dot may
     round differently by a few units of roundoff, far below the tolerance."""
     amax = max(abs(e[0]), abs(e[1]), abs(e[2]))
     for q in range(4):
