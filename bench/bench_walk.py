@@ -10,9 +10,10 @@ render()'s 16x16 tile order, the ray arrays permuted into that order and one sha
 as render() passes them; float64 also with render()'s tile prefixes, their per-frame
 computation included in the time), render()'s whole primary-ray path ("render() f64": the
 camera coverage cull and the tile prefixes; "render() f32": the coverage cull; their per-frame
-computation included; as in render(), the rays the coverage cull keeps take no early exit) and
-Embree's trace of the same rays in the same order, with 1 thread and
-with all threads. Reported per configuration: tets visited per ray (all rays, and rays that
+computation included; as in render(), the rays the coverage cull keeps take no early exit; the
+float64 path by the packet walk, as render() traces it, and "render() f64 scalar" the same
+rays by the scalar walk) and Embree's trace of the same rays in the same order, with 1 thread
+and with all threads. Reported per configuration: tets visited per ray (all rays, and rays that
 hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
 repeat, the figure least disturbed by other processes on a shared machine), rays per second and
 the walk / Embree trace-time ratio (medians). Every configuration runs once per repeat, in
@@ -120,7 +121,8 @@ def main(argv=None):
         cv, _, t_c = coverage(prec) if cover else (None, None, 0.0)
         if cull is None:  # with the coverage cull, no early exit (as render() traces)
             cull = culls[prec] if cv is None else trace._no_cull(topo)
-        r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start, tmax,
+        r = trace._trace_prepared(topo, pts[prec], prec, orig, d,
+                                  start if cv is None else start[:1], tmax,
                                   trace.DEFAULT_STEP_CAP, cull=cull,
                                   hull=hulls[prec] if cv is None else False, coverage=cv)
         r["seconds"] += t_c
@@ -131,17 +133,19 @@ def main(argv=None):
     _, d_px = cam.rays()
     corners = _tile_corners(args.size, args.size, PREFIX_TILE)
 
-    def walk_prefix(cover=False):
+    def walk_prefix(cover=False, packets=None):
         cv, act, t_c = coverage("float64", prefix_tiles=True) if cover else (None, None, 0.0)
         cull = culls["float64"] if cv is None else trace._no_cull(topo)
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
                                  args.size, PREFIX_TILE, cull, tiles=tiles, active=act)
         t_p = time.perf_counter() - t_p
-        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start, tmax,
+        # render() passes one start tet for its camera rays (start[:1])
+        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d,
+                                  start if cv is None else start[:1], tmax,
                                   trace.DEFAULT_STEP_CAP, cull=cull,
                                   hull=hulls["float64"] if cv is None else False, prefix=pf,
-                                  coverage=cv)
+                                  coverage=cv, packets=packets)
         r["seconds"] += t_p + t_c
         return r
 
@@ -153,6 +157,7 @@ def main(argv=None):
         walk(p, cover=True)
     walk_prefix()
     walk_prefix(cover=True)
+    walk_prefix(cover=True, packets=False)
     if es is not None:
         es.intersect(o[:4096], d[:4096])
         es_fast.intersect(o[:4096], d[:4096])
@@ -174,6 +179,8 @@ def main(argv=None):
                    ("float32", "walk f32", lambda: walk("float32")),
                    ("prefix", "walk f64 + prefixes", walk_prefix),
                    ("render64", "render() f64", lambda: walk_prefix(cover=True)),
+                   ("render64s", "render() f64 scalar",
+                    lambda: walk_prefix(cover=True, packets=False)),
                    ("render32", "render() f32", lambda: walk("float32", cover=True))]
         if es is not None:
             for key, scene in (("embree robust", es), ("embree fast", es_fast)):
@@ -216,6 +223,13 @@ def main(argv=None):
     same_pf = (np.array_equal(rpf["face"], r64["face"]) and np.array_equal(rpf["t"], r64["t"])
                and np.array_equal(rpf["steps"], r64["steps"]))
     print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
+    rp, rs = results[(last, "render64")][1], results[(last, "render64s")][1]
+    walked = rs["steps"] > 0
+    same_pk = (all(np.array_equal(rp[k], rs[k]) for k in ("t", "face", "steps", "status"))
+               and all(np.array_equal(rp[k][walked], rs[k][walked])
+                       for k in ("tet", "lface", "bary", "vid")))
+    print(f"render() f64: the packet walk's outputs equal the scalar walk's, bit for bit: "
+          f"{same_pk}; packet steps redone by the scalar step for a tie: {rp['packet_ties']}")
     for key, prec in (("render64", "float64"), ("render32", "float32")):
         rc = results[(last, key)][1]
         rw = results[(last, prec)][1]

@@ -706,6 +706,40 @@ def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status,
         out_vid[i, q] = 0
 
 
+@nb.njit(inline="always", **_JIT)
+def _end_walked(i, status, tri, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P, ukz, okz,
+                sz, t_max, out_t, out_face, out_steps, out_status, out_tet, out_lface, out_bary,
+                out_vid):
+    """Outputs of ray i, whose walk ended with ``status`` after ``steps`` tets, the last of them
+    ut, left through its local face uf, the face (i0, i1, i2) with its projected coordinates:
+    for a hit its distance and barycentrics from the face's edge values (a hit beyond t_max[i]
+    becomes a miss)."""
+    th = np.inf
+    bp = bq = br = 0.0
+    if status == ST_HIT:
+        th, bp, bq, br = _hit(i0, X0, Y0, sz * (P[i0 * _U3 + ukz] - okz),
+                              i1, X1, Y1, sz * (P[i1 * _U3 + ukz] - okz),
+                              i2, X2, Y2, sz * (P[i2 * _U3 + ukz] - okz))
+        if th < 0.0:
+            th = 0.0  # the origin lies on the surface (within rounding)
+        if th > t_max[i]:
+            status = ST_MISS
+            tri = -1
+            th = np.inf
+    out_t[i] = th
+    out_face[i] = tri
+    out_steps[i] = steps
+    out_status[i] = status
+    out_tet[i] = np.int64(ut)
+    out_lface[i] = np.int64(uf)
+    out_bary[i, 0] = bp
+    out_bary[i, 1] = bq
+    out_bary[i, 2] = br
+    out_vid[i, 0] = np.int64(i0)
+    out_vid[i, 1] = np.int64(i1)
+    out_vid[i, 2] = np.int64(i2)
+
+
 @nb.njit(**_JIT)
 def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
                  step_cap, seq, TM, KD, PT, PG, PX, CV, lo, hi, out_t, out_face, out_steps,
@@ -879,31 +913,9 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
              Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps,
                          ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
                          max(1, step_cap - npre), False, TM, np.uint32(0))
-        steps += npre
-        th = np.inf
-        bp = bq = br = 0.0
-        if status == ST_HIT:
-            th, bp, bq, br = _hit(i0, X0, Y0, sz * (P[i0 * _U3 + ukz] - okz),
-                                  i1, X1, Y1, sz * (P[i1 * _U3 + ukz] - okz),
-                                  i2, X2, Y2, sz * (P[i2 * _U3 + ukz] - okz))
-            if th < 0.0:
-                th = 0.0  # the origin lies on the surface (within rounding)
-            if th > t_max[i]:
-                status = ST_MISS
-                tri = -1
-                th = np.inf
-        out_t[i] = th
-        out_face[i] = tri
-        out_steps[i] = steps
-        out_status[i] = status
-        out_tet[i] = np.int64(ut)
-        out_lface[i] = np.int64(uf)
-        out_bary[i, 0] = bp
-        out_bary[i, 1] = bq
-        out_bary[i, 2] = br
-        out_vid[i, 0] = np.int64(i0)
-        out_vid[i, 1] = np.int64(i1)
-        out_vid[i, 2] = np.int64(i2)
+        _end_walked(i, status, tri, steps + npre, ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P,
+                    ukz, okz, sz, t_max, out_t, out_face, out_steps, out_status, out_tet,
+                    out_lface, out_bary, out_vid)
     return searched, culled
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from . import _packet_kernels as _pk
 from . import _walk_kernels as _k
 
 #: Guard against cycles (only a tet inverted by rounding could create one).  A ray through a
@@ -52,6 +53,11 @@ TILE_PREFIX_MAX = 4096
 #: not re-measured).  Not in float32, whose hit distances subtract the float64 origin from the
 #: float32 vertex.
 EYE_FRAME_RAYS_PER_POINT = 8
+
+#: Rays per trace from which ``_trace_prepared`` takes the packet walk
+#: (``_packet_kernels._trace_packets``) where it applies: each parallel task sets up small
+#: per-lane state arrays, so a few rays gain nothing.
+PACKET_MIN_RAYS = 256
 
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
 # the tets array, so they share the layout
@@ -578,7 +584,8 @@ def _constant_rays(n, value, dtype):
 
 
 def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap, start_face=None,
-                    ignore_tri=None, seq=None, cull=None, hull=None, prefix=None, coverage=None):
+                    ignore_tri=None, seq=None, cull=None, hull=None, prefix=None, coverage=None,
+                    packets=None):
     """Run the walk kernel.  origins (n, 3) or (1, 3) (shared; float64 rays with one origin are
     traced in its frame, ``EYE_FRAME_RAYS_PER_POINT``); start (n,) or (1,) (one start tet for
     every ray); seq: tracing order or None;
@@ -589,7 +596,10 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     must be the pixels they were computed for: in pixel order, or given their tiles);
     coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
     in the rays' order); such a ray's "tet", "lface", "bary" and "vid" entries are left
-    unwritten (they are read for hits only)."""
+    unwritten (they are read for hits only).  packets: None to take the packet walk where it
+    applies (float64 rays from one origin traced in its frame, one start tet, no early-exit
+    masks, no k-DOP cull, at least ``PACKET_MIN_RAYS`` rays; its outputs are the scalar walk's,
+    bit for bit), False for the scalar walk always (for comparisons)."""
     n = len(dirs)
     if len(start) not in (1, n):  # the kernel reads start[0] or start[i] unchecked
         raise ValueError(f"start must hold one tet or one per ray ({n}), got {len(start)}")
@@ -626,17 +636,21 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
         # one origin: trace in its frame (the same numbers, one subtraction less per vertex)
         origins = np.ascontiguousarray(origins[0], dtype=np.float64)
         pts = _k._translated(pts, origins)
-    searched, culled = _k._trace_rays(topo.rec, topo.nbr, pts, precision == "float32", origins,
-                                      dirs, start, start_face, ignore_tri, t_max, int(step_cap),
-                                      seq, cull, hull, pt, pg, px,
-                                      _NO_COVERAGE if coverage is None else coverage,
-                                      _k._chunk_size(n, numba.get_num_threads()),
-                                      out_t, out_face, out_steps,
-                                      out_status, out_tet, out_lface, out_bary, out_vid)
+    args = (topo.rec, topo.nbr, pts, precision == "float32", origins, dirs, start, start_face,
+            ignore_tri, t_max, int(step_cap), seq, cull, hull, pt, pg, px,
+            _NO_COVERAGE if coverage is None else coverage,
+            _k._chunk_size(n, numba.get_num_threads()), out_t, out_face, out_steps, out_status,
+            out_tet, out_lface, out_bary, out_vid)
+    tied = -1  # packet steps redone by the scalar step for a tie; -1: the scalar walk traced
+    if (packets is not False and origins.ndim == 1 and len(start) == 1 and len(cull) == 0
+            and len(hull) == 0 and n >= PACKET_MIN_RAYS):  # origins (3,): float64, eye frame
+        searched, culled, tied = _pk._trace_packets(*args)
+    else:
+        searched, culled = _k._trace_rays(*args)
     sec = time.perf_counter() - t0
     return dict(t=out_t, face=out_face, steps=out_steps, status=out_status, tet=out_tet,
                 lface=out_lface, bary=out_bary, vid=out_vid, searched=int(searched),
-                culled=int(culled), seconds=sec)
+                culled=int(culled), packet_ties=int(tied), seconds=sec)
 
 
 _RAY_KEYS = ("t", "face", "steps", "status", "tet", "lface", "bary", "vid")

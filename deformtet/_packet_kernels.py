@@ -1,0 +1,495 @@
+"""Private numba kernel of the packet walk: the tet walk of ``_walk_kernels`` for many rays at
+once, eight rays to a vector (see ``docs/walk.md``, "The packet walk").
+
+The scalar walk's step is one dependent chain (record, apex vertex, projection, edge signs,
+next record) whose branches the CPU predicts only in part.  Here ``LANES`` rays advance
+together.  Their states live in small per-task arrays, one row per quantity and one column
+per ray.  One step of every lane is straight-line vector code, written as LLVM IR
+(``_packet_step``): ``GROUPS`` independent groups of ``W`` lanes, so the CPU overlaps the
+groups' chains.  The exit is chosen by selects, not branches.
+
+A lane whose ray ends is refilled at once with the task's next ray, so the vectors stay full.
+The indirect loads (tet records and vertex coordinates) are one scalar load per lane, inserted
+into a vector: on the benchmark's machine these beat the CPU's gather instruction.
+
+Bit for bit the scalar walk:
+
+- every lane takes exactly the scalar step: the same rotation of the entry face, the same
+  projection (one fused multiply-add per coordinate, ``llvm.fma``), and the same three fast
+  signs.  A sign's fast stage is exact whenever its two rounded products differ (see
+  ``_walk_kernels._side``).
+- when a live lane's two products are equal, nothing of that step is committed.  Every live
+  lane then takes the scalar ``_walk_kernels._walk`` for one step: the exact stage and the
+  tie-break.
+- rays whose start the fast set-up does not settle are traced by the scalar
+  ``_walk_kernels._trace_chunk`` alone, with its own outputs and counts.  These are rays with
+  no exit from the eye's tet (a start search), an unconfirmed tile-prefix or start-face entry,
+  or a hit on their ignored triangle.
+
+It serves rays with one shared origin, traced in its frame (float64 points translated to
+the eye), with one start tet and no early-exit masks or k-DOP cull: render()'s camera rays
+under the coverage cull.  ``trace._trace_prepared`` chooses it; every other trace takes
+``_walk_kernels._trace_rays``.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+from llvmlite import ir
+from numba import prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, ST_CAP, ST_HIT,
+                            ST_MISS, _end_walked, _pick, _pierced, _proj_at, _ray_frame, _side,
+                            _trace_chunk, _walk)
+
+#: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
+#: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
+#: (scratch, the benchmark's frame, one thread, medians of 21-31: 2 groups 0.88-0.93x of the
+#: scalar walk's time, 3 groups 0.85-0.87x, 4 groups 0.92-1.03x).
+W = 8
+GROUPS = 3
+LANES = W * GROUPS
+
+# rows of the int64 state S (LANES columns each)
+(_S_CODE, _S_STEPS, _S_ALIVE, _S_RAY, _S_I0, _S_I1, _S_I2, _S_KX, _S_KY, _S_KZ, _S_UT, _S_UF,
+ _S_OFF, _S_NPRE) = range(14)
+_NS = 14
+# rows of the float64 state F
+(_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2, _F_SX, _F_SY) = range(8)
+_NF = 8
+
+_TIED = 1 << 62  # _packet_step's result when a lane tied (nothing committed)
+
+_i1 = ir.IntType(1)
+_i8 = ir.IntType(8)
+_i32 = ir.IntType(32)
+_i64 = ir.IntType(64)
+_dbl = ir.DoubleType()
+_VI = ir.VectorType(_i64, W)
+_VF = ir.VectorType(_dbl, W)
+
+
+def _splat(v, t):
+    return ir.Constant(t, [v] * W)
+
+
+class _Group:
+    """IR helpers for lane group h of the state arrays (row r, lanes h*W .. h*W + W - 1)."""
+
+    def __init__(self, builder, R, P, S, F, h):
+        self.b = builder
+        self.R, self.P, self.S, self.F = R, P, S, F
+        self.h = h
+
+    def _row(self, base, row, t):
+        b = self.b
+        p = b.gep(base, [ir.Constant(_i64, row * LANES + self.h * W)])
+        return b.bitcast(p, t.as_pointer())
+
+    def s(self, row):
+        return self.b.load(self._row(self.S, row, _VI), align=8)
+
+    def f(self, row):
+        return self.b.load(self._row(self.F, row, _VF), align=8)
+
+    def put_s(self, row, v):
+        self.b.store(v, self._row(self.S, row, _VI), align=8)
+
+    def put_f(self, row, v):
+        self.b.store(v, self._row(self.F, row, _VF), align=8)
+
+    def gather(self, base, idx, et):
+        """base[idx] per lane: one scalar load per lane, inserted into a vector (int32 loads
+        sign-extended to int64)."""
+        b = self.b
+        ptr = b.bitcast(base, et.as_pointer())
+        v = ir.Constant(ir.VectorType(et, W), ir.Undefined)
+        for lane in range(W):
+            i = b.extract_element(idx, ir.Constant(_i32, lane))
+            v = b.insert_element(v, b.load(b.gep(ptr, [i])), ir.Constant(_i32, lane))
+        return v if et == _dbl else b.sext(v, _VI)
+
+    def fma(self, a, x, c):
+        fn = cgutils.get_or_insert_function(self.b.module, ir.FunctionType(_VF, [_VF] * 3),
+                                            "llvm.fma.v8f64")
+        return self.b.call(fn, [a, x, c])
+
+    def bits(self, mask):
+        """An <8 x i1> mask as bits h*W .. h*W + 7 of an int64."""
+        b = self.b
+        m = b.zext(b.bitcast(mask, _i8), _i64)
+        return b.shl(m, ir.Constant(_i64, W * self.h))
+
+
+def _step_values(g):
+    """One step of lane group g up to its exit choice (the scalar ``_walk``'s step, lane by
+    lane): (tie mask, values for ``_step_commit``)."""
+    b = g.b
+    zero = _splat(0, _VI)
+    code = g.s(_S_CODE)
+    k = b.and_(code, _splat(3, _VI))  # entry face of the tet entered
+    ut = b.ashr(code, _splat(2, _VI))
+    rb = b.shl(ut, _splat(3, _VI))
+    l0 = b.zext(b.icmp_signed("==", k, zero), _VI)
+    g0 = g.gather(g.R, b.add(rb, l0), _i32)
+    ai = g.gather(g.R, b.add(rb, k), _i32)  # the apex
+    I0, I1, I2 = g.s(_S_I0), g.s(_S_I1), g.s(_S_I2)
+    X0, Y0, X1, Y1, X2, Y2 = (g.f(r) for r in (_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2))
+    r0 = b.icmp_signed("==", g0, I0)
+    r2 = b.icmp_signed("==", g0, I2)
+
+    def rot(a0, a1, a2):  # (x, y, z) = (0, 2, 1), (2, 1, 0) or (1, 0, 2) of the carried face
+        return (b.select(r0, a0, b.select(r2, a2, a1)), b.select(r0, a2, b.select(r2, a1, a0)),
+                b.select(r0, a1, b.select(r2, a0, a2)))
+    XI, YI, ZI = rot(I0, I1, I2)
+    XX, YX, ZX = rot(X0, X1, X2)
+    XY, YY, ZY = rot(Y0, Y1, Y2)
+    a3 = b.mul(ai, _splat(3, _VI))
+    px = g.gather(g.P, b.add(a3, g.s(_S_KX)), _dbl)
+    py = g.gather(g.P, b.add(a3, g.s(_S_KY)), _dbl)
+    pz = g.gather(g.P, b.add(a3, g.s(_S_KZ)), _dbl)
+    aX = g.fma(b.fneg(g.f(_F_SX)), pz, px)  # _proj in the eye's frame
+    aY = g.fma(b.fneg(g.f(_F_SY)), pz, py)
+    p1x, p2x = b.fmul(aX, XY), b.fmul(aY, XX)  # sigma(apex, v): sign of p1 - p2
+    p1y, p2y = b.fmul(aX, YY), b.fmul(aY, YX)
+    p1z, p2z = b.fmul(aX, ZY), b.fmul(aY, ZX)
+    tie = b.or_(b.or_(b.fcmp_ordered("==", p1x, p2x), b.fcmp_ordered("==", p1y, p2y)),
+                b.fcmp_ordered("==", p1z, p2z))
+    tie = b.and_(tie, b.icmp_signed("!=", g.s(_S_ALIVE), zero))  # idle lanes never tie
+    # the scalar step's exit: sigma(a, x) < 0 and sigma(a, y) > 0: opposite z (l2);
+    # sigma(a, x) > 0 and sigma(a, z) < 0: opposite y (l1); otherwise opposite x (l0)
+    cx = b.fcmp_ordered("<", p1x, p2x)
+    e2 = b.and_(cx, b.fcmp_ordered(">", p1y, p2y))
+    e1 = b.and_(b.not_(cx), b.fcmp_ordered("<", p1z, p2z))
+    return tie, (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY)
+
+
+def _step_commit(g, vals, cap):
+    """Write group g's step (the new carried face, tet, exit face, next code and steps);
+    returns the bits of its lanes that are done (a face code < 0, or the step cap)."""
+    b = g.b
+    (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY) = vals
+    kk = b.add(k, k)
+    l1 = b.and_(b.lshr(_splat(_FV1, _VI), kk), _splat(3, _VI))
+    l2 = b.and_(b.lshr(_splat(_FV2, _VI), kk), _splat(3, _VI))
+    uf = b.select(e2, l2, b.select(e1, l1, l0))
+
+    def first(y, x, z):  # opposite z: (y, x, apex); y: (x, z, apex); x: (z, y, apex)
+        return b.select(e2, y, b.select(e1, x, z))
+
+    def second(x, z, y):
+        return b.select(e2, x, b.select(e1, z, y))
+    g.put_s(_S_I0, first(YI, XI, ZI))
+    g.put_f(_F_X0, first(YX, XX, ZX))
+    g.put_f(_F_Y0, first(YY, XY, ZY))
+    g.put_s(_S_I1, second(XI, ZI, YI))
+    g.put_f(_F_X1, second(XX, ZX, YX))
+    g.put_f(_F_Y1, second(XY, ZY, YY))
+    g.put_s(_S_I2, ai)
+    g.put_f(_F_X2, aX)
+    g.put_f(_F_Y2, aY)
+    g.put_s(_S_UT, ut)
+    g.put_s(_S_UF, uf)
+    code = g.gather(g.R, b.add(rb, b.add(uf, _splat(4, _VI))), _i32)
+    g.put_s(_S_CODE, code)
+    steps = b.add(g.s(_S_STEPS), _splat(1, _VI))
+    g.put_s(_S_STEPS, steps)
+    capv = b.insert_element(ir.Constant(_VI, ir.Undefined), cap, ir.Constant(_i32, 0))
+    capv = b.shuffle_vector(capv, ir.Constant(_VI, ir.Undefined),
+                            ir.Constant(ir.VectorType(_i32, W), [0] * W))
+    done = b.or_(b.icmp_signed("<", code, _splat(0, _VI)), b.icmp_signed(">=", steps, capv))
+    return g.bits(done)
+
+
+@intrinsic
+def _packet_step(typingctx, R, P, S, F, cap):
+    """One walk step of every lane of the states S (int64) and F (float64), (rows, LANES) C
+    arrays; R the flat int32 records, P the flat float64 points.  Returns the bits of the lanes
+    that are done, or ``_TIED`` with nothing written when a live lane's sign was a tie (the
+    caller then takes the scalar step)."""
+    sig = types.int64(R, P, S, F, cap)
+
+    def codegen(context, builder, signature, args):
+        ptr = [context.make_array(t)(context, builder, a).data
+               for t, a in zip(signature.args[:4], args[:4])]
+        groups = [_Group(builder, *ptr, h) for h in range(GROUPS)]
+        res = cgutils.alloca_once_value(builder, ir.Constant(_i64, 0))
+        steps = [_step_values(g) for g in groups]  # every group's values first: one block
+        tie = steps[0][0]
+        for t, _ in steps[1:]:
+            tie = builder.or_(tie, t)
+        tied = builder.icmp_unsigned("!=", builder.bitcast(tie, _i8), ir.Constant(_i8, 0))
+        with builder.if_else(tied, likely=False) as (then, otherwise):
+            with then:
+                builder.store(ir.Constant(_i64, _TIED), res)
+            with otherwise:
+                acc = ir.Constant(_i64, 0)
+                for g, (_, vals) in zip(groups, steps):
+                    acc = builder.or_(acc, _step_commit(g, vals, args[4]))
+                builder.store(acc, res)
+        return builder.load(res)
+    return sig, codegen
+
+
+@intrinsic
+def _lowest_bit(typingctx, x):
+    """Index of the lowest set bit of a nonzero int64 (``llvm.cttz``)."""
+    sig = types.int64(x)
+
+    def codegen(context, builder, signature, args):
+        fn = cgutils.get_or_insert_function(builder.module,
+                                            ir.FunctionType(_i64, [_i64, _i1]), "llvm.cttz.i64")
+        return builder.call(fn, [args[0], ir.Constant(_i1, 1)])
+    return sig, codegen
+
+
+_JIT = dict(cache=True, error_model="numpy", nogil=True)
+
+
+@nb.njit(inline="always", **_JIT)
+def _put_face(S, F, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2):
+    """The carried face (vertex ids and projected coordinates) of a lane."""
+    S[_S_I0, lane] = np.int64(i0)
+    S[_S_I1, lane] = np.int64(i1)
+    S[_S_I2, lane] = np.int64(i2)
+    F[_F_X0, lane] = X0
+    F[_F_Y0, lane] = Y0
+    F[_F_X1, lane] = X1
+    F[_F_Y1, lane] = Y1
+    F[_F_X2, lane] = X2
+    F[_F_Y2, lane] = Y2
+
+
+@nb.njit(inline="always", **_JIT)
+def _finish_lane(R, P, S, F, lane, dirs, t_max, out_t, out_face, out_steps, out_status, out_tet,
+                 out_lface, out_bary, out_vid):
+    """Write the outputs of the ray in ``lane`` (its walk has ended), as ``_trace_chunk``
+    does; returns the triangle its walk reached (before the t_max test; -1 for none), for the
+    ignored-triangle check."""
+    i = S[_S_RAY, lane]
+    code = S[_S_CODE, lane]
+    kz = np.uint64(S[_S_KZ, lane])
+    status = ST_CAP if code >= 0 else (ST_MISS if code == -1 else ST_HIT)
+    tri = -2 - code if code < -1 else -1
+    _end_walked(i, status, tri, S[_S_STEPS, lane] - S[_S_OFF, lane] + S[_S_NPRE, lane],
+                S[_S_UT, lane], S[_S_UF, lane], np.uint64(S[_S_I0, lane]), F[_F_X0, lane],
+                F[_F_Y0, lane], np.uint64(S[_S_I1, lane]), F[_F_X1, lane], F[_F_Y1, lane],
+                np.uint64(S[_S_I2, lane]), F[_F_X2, lane], F[_F_Y2, lane], P, kz, 0.0,
+                1.0 / dirs[i, kz], t_max, out_t, out_face, out_steps, out_status, out_tet,
+                out_lface, out_bary, out_vid)
+    return tri
+
+
+@nb.njit(**_JIT)
+def _alone(ins, outs, i):
+    """Ray i by the scalar walk alone (``_trace_chunk``): (start searches, k-DOP culls)."""
+    (R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max, step_cap, TM, KD,
+     PT, PG, PX, CV) = ins
+    one = np.full(1, i, np.int64)
+    # chunk bounds typed int64, as _trace_rays passes them (literal 0 and 1 would compile a
+    # second specialisation of _trace_chunk)
+    return _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri,
+                        t_max, step_cap, one, TM, KD, PT, PG, PX, CV, np.int64(0), np.int64(1),
+                        *outs)
+
+
+@nb.njit(**_JIT)
+def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max, step_cap,
+                  seq, TM, KD, PT, PG, PX, CV, lo, hi, out_t, out_face, out_steps, out_status,
+                  out_tet, out_lface, out_bary, out_vid):
+    """Rays seq[lo:hi] in LANES lanes (see the module docstring); returns (start searches and
+    k-DOP culls of the rays handed to the scalar walk, packet steps taken by the scalar step
+    because a lane tied)."""
+    R = R2.ravel()
+    P = pts2.ravel()
+    ins = (R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max, step_cap,
+           TM, KD, PT, PG, PX, CV)
+    outs = (out_t, out_face, out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
+    S = np.zeros((_NS, LANES), np.int64)
+    F = np.zeros((_NF, LANES), np.float64)
+    searched = 0
+    culled = 0
+    tied = 0
+    use_pre = PT.shape[0] > 0
+    pw = PG[0]
+    ptile = PG[1]
+    pnt = PG[2]
+    use_px = PX.shape[0] > 0
+    use_cv = CV.shape[0] > 0
+    t_eye = np.int64(start[0])
+    nxt = lo
+    alive = 0
+    for lane in range(LANES):
+        S[_S_CODE, lane] = -1
+    done = (1 << LANES) - 1
+    while True:
+        # ---- retire the lanes whose rays ended, refill them with the next rays
+        while done:
+            lane = _lowest_bit(done)
+            done &= done - 1
+            while S[_S_CODE, lane] < 0 or S[_S_STEPS, lane] >= step_cap:
+                if S[_S_ALIVE, lane]:
+                    tri = _finish_lane(R, P, S, F, lane, dirs, t_max, out_t, out_face,
+                                       out_steps, out_status, out_tet, out_lface, out_bary,
+                                       out_vid)
+                    S[_S_ALIVE, lane] = 0
+                    alive -= 1
+                    i = S[_S_RAY, lane]
+                    if tri >= 0 and tri == ignore_tri[i]:
+                        # its ignored triangle: the scalar walk passes through it
+                        s_, c_ = _alone(ins, outs, i)
+                        searched += s_
+                        culled += c_
+                got = False
+                while nxt < hi:
+                    i = seq[nxt]
+                    nxt += 1
+                    if use_cv and CV[i] == 0:  # as _trace_chunk: only what a miss is read for
+                        out_t[i] = np.inf
+                        out_face[i] = -1
+                        out_steps[i] = 0
+                        out_status[i] = ST_MISS
+                        continue
+                    kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
+                    ukx = np.uint64(kx)
+                    uky = np.uint64(ky)
+                    ukz = np.uint64(kz)
+                    t0 = t_eye
+                    ef = np.int64(start_face[i])
+                    npre = 0
+                    if use_pre:
+                        tl = PX[i] if use_px else ((i // pw) // ptile) * pnt + (i % pw) // ptile
+                        if PT[tl, 2] > 0:
+                            t0 = PT[tl, 0]
+                            ef = PT[tl, 1]
+                            npre = PT[tl, 2]
+                    rb = np.uint64(t0) * _U8
+                    ok = False
+                    if ef >= 0:  # entered through ef: its three signs must all be -1
+                        a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
+                        b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
+                        c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
+                        Xa, Ya = _proj_at(P, a, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        Xb, Yb = _proj_at(P, b, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        Xc, Yc = _proj_at(P, c, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        if (_side(a, Xa, Ya, b, Xb, Yb, False) < 0
+                                and _side(b, Xb, Yb, c, Xc, Yc, False) < 0
+                                and _side(c, Xc, Yc, a, Xa, Ya, False) < 0):
+                            ok = True  # the carried face (a, c, b), as _trace_chunk
+                            _put_face(S, F, lane, a, Xa, Ya, c, Xc, Yc, b, Xb, Yb)
+                            S[_S_CODE, lane] = 4 * t0 + ef
+                            S[_S_UT, lane] = t0
+                            S[_S_UF, lane] = ef
+                            steps = 0
+                    else:  # starts inside the eye's tet: its exit face
+                        j0 = np.uint64(R[rb])
+                        j1 = np.uint64(R[rb + _U1])
+                        j2 = np.uint64(R[rb + _U2])
+                        j3 = np.uint64(R[rb + _U3])
+                        X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        f, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, False)
+                        if f >= 0 and en >= 0:
+                            ok = True
+                            q0 = _FVA[f, 0]
+                            q1 = _FVA[f, 1]
+                            q2 = _FVA[f, 2]
+                            _put_face(S, F, lane, R[rb + np.uint64(q0)],
+                                      _pick(q0, X0, X1, _pick(q0 - 2, X2, X3, X3)),
+                                      _pick(q0, Y0, Y1, _pick(q0 - 2, Y2, Y3, Y3)),
+                                      R[rb + np.uint64(q1)],
+                                      _pick(q1, X0, X1, _pick(q1 - 2, X2, X3, X3)),
+                                      _pick(q1, Y0, Y1, _pick(q1 - 2, Y2, Y3, Y3)),
+                                      R[rb + np.uint64(q2)],
+                                      _pick(q2, X0, X1, _pick(q2 - 2, X2, X3, X3)),
+                                      _pick(q2, Y0, Y1, _pick(q2 - 2, Y2, Y3, Y3)))
+                            S[_S_CODE, lane] = R[rb + _U4 + np.uint64(f)]
+                            S[_S_UT, lane] = t0
+                            S[_S_UF, lane] = f
+                            steps = 1
+                    if not ok:  # anything else: the scalar walk, for this ray alone
+                        s_, c_ = _alone(ins, outs, i)
+                        searched += s_
+                        culled += c_
+                        continue
+                    # the walk's own cap is max(1, step_cap - npre) (as _trace_chunk); the lane
+                    # counts from step_cap - that, so that every lane is done at step_cap
+                    off = step_cap - max(1, step_cap - npre)
+                    S[_S_STEPS, lane] = steps + off
+                    S[_S_OFF, lane] = off
+                    S[_S_NPRE, lane] = npre
+                    S[_S_KX, lane] = kx
+                    S[_S_KY, lane] = ky
+                    S[_S_KZ, lane] = kz
+                    F[_F_SX, lane] = sx
+                    F[_F_SY, lane] = sy
+                    S[_S_RAY, lane] = i
+                    S[_S_ALIVE, lane] = 1
+                    alive += 1
+                    got = True
+                    break
+                if not got:
+                    # no rays left: an idle lane in a valid state that steps harmlessly (tet
+                    # 0, never at the cap, never a tie) until the chunk's last ray ends
+                    S[_S_CODE, lane] = 0
+                    S[_S_STEPS, lane] = -(1 << 40)
+                    break
+        if alive == 0:
+            break
+        # ---- one step of every lane
+        r = _packet_step(R, P, S, F, np.int64(step_cap))
+        if r == _TIED:  # a tie: every live lane takes the scalar step (exact stage, tie-break)
+            tied += 1
+            r = 0
+            for lane in range(LANES):
+                if S[_S_ALIVE, lane] == 0:
+                    continue
+                code = S[_S_CODE, lane]
+                (_, _, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+                 Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, np.uint64(S[_S_KX, lane]),
+                             np.uint64(S[_S_KY, lane]), np.uint64(S[_S_KZ, lane]),
+                             F[_F_SX, lane], F[_F_SY, lane], code, S[_S_STEPS, lane],
+                             np.uint64(S[_S_UT, lane]), np.uint64(S[_S_UF, lane]),
+                             np.uint64(S[_S_I0, lane]), F[_F_X0, lane], F[_F_Y0, lane],
+                             np.uint64(S[_S_I1, lane]), F[_F_X1, lane], F[_F_Y1, lane],
+                             np.uint64(S[_S_I2, lane]), F[_F_X2, lane], F[_F_Y2, lane],
+                             np.int64(-1), S[_S_STEPS, lane] + 1, False, TM, np.uint32(0))
+                code = np.int64(R[ut * _U8 + _U4 + uf])
+                S[_S_CODE, lane] = code
+                S[_S_STEPS, lane] = steps
+                S[_S_UT, lane] = np.int64(ut)
+                S[_S_UF, lane] = np.int64(uf)
+                _put_face(S, F, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2)
+                if code < 0 or steps >= step_cap:
+                    r |= 1 << lane
+        done = r
+    return searched, culled, tied
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _trace_packets(R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
+                   step_cap, seq, TM, KD, PT, PG, PX, CV, ch, out_t, out_face, out_steps,
+                   out_status, out_tet, out_lface, out_bary, out_vid):
+    """``_walk_kernels._trace_rays`` (the same arguments and outputs, bit for bit) by packets:
+    prange over chunks of ch rays.  Only for float64 points already translated to the one
+    origin (origins (3,)), one start tet (start (1,)), and empty TM and KD
+    (``trace._trace_prepared`` checks).  Returns (start searches, k-DOP culls, packet steps
+    taken by the scalar step because a lane tied)."""
+    n = dirs.shape[0]
+    nchunk = (n + ch - 1) // ch
+    searched = np.zeros(nchunk, np.int64)
+    culled = np.zeros(nchunk, np.int64)
+    tied = np.zeros(nchunk, np.int64)
+    for c in prange(nchunk):
+        lo = c * ch
+        hi = min(n, lo + ch)
+        searched[c], culled[c], tied[c] = _packet_chunk(R, NB, pts, exact32, origins, dirs, start, start_face,
+                                               ignore_tri, t_max, step_cap, seq, TM, KD, PT, PG,
+                                               PX, CV, lo, hi, out_t, out_face, out_steps,
+                                               out_status, out_tet, out_lface, out_bary,
+                                               out_vid)
+    return searched.sum(), culled.sum(), tied.sum()

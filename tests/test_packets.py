@@ -1,0 +1,152 @@
+"""The packet walk (``_packet_kernels``) against the scalar walk on the same rays: every output
+bit for bit, on scenes that exercise its every path (ties, start searches, tile prefixes, step
+caps, t_max, ignored triangles, start faces), and through render()."""
+import itertools
+
+import numpy as np
+import pytest
+
+from deformtet import TetMesh, render, trace
+from deformtet.camera import Camera
+from deformtet.study.extremes import kuhn_lattice
+
+
+def _kuhn_box(n=6, lo=2, hi=4):
+    pts, tets = kuhn_lattice(n)
+    cen = pts[tets].mean(axis=1)
+    return TetMesh.from_tets(pts, tets, ((cen > lo) & (cen < hi)).all(axis=1).astype(int))
+
+
+def _integer_dirs(comps=(0, 1, -1, 2, -2, 4, -4, 3)):
+    d = np.array([v for v in itertools.product(comps, repeat=3) if any(v)], float)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def _trace_both(topo, pts, eye, d, *, t_max=None, ignore_tri=None, start_face=None,
+                step_cap=trace.DEFAULT_STEP_CAP, prefix=None, coverage=None, start=None):
+    """The same rays traced by the packet walk and by the scalar walk: (packets, scalar)."""
+    n = len(d)
+    if start is None:
+        start, _ = trace._start_tets(topo, pts, eye[None, :])
+    t_max = np.full(n, np.inf) if t_max is None else t_max
+    runs = [trace._trace_prepared(topo, pts, "float64", eye[None, :].copy(), d, start[:1], t_max,
+                                  step_cap, start_face=start_face, ignore_tri=ignore_tri,
+                                  cull=False, hull=False, prefix=prefix, coverage=coverage,
+                                  packets=p)
+            for p in (None, False)]
+    assert runs[0]["packet_ties"] >= 0, "the packet walk did not run"
+    assert runs[1]["packet_ties"] == -1
+    return runs
+
+
+def _assert_same(a, b, walked=None):
+    """Every output of every ray; tet, local face, barycentrics and vertex ids where they are
+    written (walked rays: the coverage cull leaves them unwritten for the others)."""
+    w = np.ones(len(a["t"]), bool) if walked is None else walked
+    for key in ("t", "face", "steps", "status"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    for key in ("tet", "lface", "bary", "vid"):
+        np.testing.assert_array_equal(a[key][w], b[key][w], err_msg=key)
+    assert a["searched"] == b["searched"] and a["culled"] == b["culled"]
+
+
+@pytest.mark.parametrize("eye", [(3.0, 3.0, 3.0), (3.5, 3.0, 2.5), (1.0, 1.0, 5.0),
+                                 (0.5, 5.5, 3.0), (3.25, 2.75, 4.5)])
+def test_packet_walk_is_the_scalar_walk_on_lattice_ties(eye):
+    """Eyes on the lattice (a vertex inside the box, an edge midpoint, a vertex outside, a cube
+    centre, a generic point) and integer directions: rays through vertices and along edges and
+    faces, so that edge signs tie and the packet walk must take the scalar step; an eye on a
+    vertex or edge has no exit from its tet, so those rays take the start search."""
+    mesh = _kuhn_box()
+    topo = trace._topology(mesh)
+    pts = topo.points(mesh, "float64")
+    eye = np.array(eye)
+    d = _integer_dirs()
+    assert len(d) * trace.EYE_FRAME_RAYS_PER_POINT >= len(pts)  # the eye's frame: packets
+    a, b = _trace_both(topo, pts, eye, d)
+    _assert_same(a, b)
+    assert (a["status"] == 3).sum() == 0 and (a["status"] == 2).sum() == 0  # lost, capped
+    assert (a["face"] >= 0).sum() > 10
+    if eye[0] == round(eye[0]) and eye[1] == round(eye[1]):  # axis rays through vertices
+        assert a["packet_ties"] > 0
+    if tuple(eye) == (3.0, 3.0, 3.0):
+        assert a["searched"] > 0  # the start search ran (for the scalar walk's rays)
+
+
+def test_packet_walk_ties_in_a_lattice_frame():
+    """Many ties on the packet path: an eye inside a tet, (4.25, 3.75, 7.5), and unnormalised
+    directions (a, b, -4) with integer a, b, so that the ray frame's shears are dyadic and every
+    projected vertex is exact.  A ray then passes exactly through the lattice vertices at
+    (4.25 + a t, 3.75 + b t, 7.5 - 4 t) with integer coordinates (at z = 7 for a = 6 and b = 2
+    mod 8, for instance), where the vertex projects to (0, 0) and its edge products tie."""
+    mesh = _kuhn_box(n=8, lo=2, hi=6)
+    topo = trace._topology(mesh)
+    pts = topo.points(mesh, "float64")
+    eye = np.array([4.25, 3.75, 7.5])
+    ab = np.stack(np.meshgrid(np.arange(-16, 17), np.arange(-16, 17), indexing="ij"), -1)
+    d = np.column_stack([ab.reshape(-1, 2), np.full(ab.shape[0] * ab.shape[1], -4.0)])
+    a, b = _trace_both(topo, pts, eye, d)
+    _assert_same(a, b)
+    assert a["searched"] == 0  # every ray on the packet path
+    assert a["packet_ties"] > 10 and (a["face"] >= 0).sum() > 50
+    assert (a["status"] == 3).sum() == 0 and (a["status"] == 2).sum() == 0
+
+
+def test_packet_walk_caps_tmax_ignored_triangles_and_start_faces():
+    """The rest of _trace_chunk's contract on the packet path: step caps at every depth, a
+    finite t_max, an ignored triangle (the packet walk hands that ray to the scalar walk) and
+    rays entering the start tet through a given face (unconfirmed entries: the scalar walk)."""
+    mesh = _kuhn_box(n=8, lo=2, hi=6)
+    topo = trace._topology(mesh)
+    pts = topo.points(mesh, "float64")
+    eye = np.array([0.7, 1.3, 7.4])
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(3000, 3)) * [0.3, 0.3, 1.0] + [0.45, 0.4, -1.0]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    full, _ = _trace_both(topo, pts, eye, d)
+    hit = full["face"] >= 0
+    assert 0.2 < hit.mean() < 0.95
+    for cap in (1, 2, 5, 9):
+        a, b = _trace_both(topo, pts, eye, d, step_cap=cap)
+        _assert_same(a, b)
+        assert (a["status"] == 2).sum() > 100  # capped rays
+    t_max = np.where(rng.random(len(d)) < 0.5, full["t"] * rng.uniform(0.5, 1.5, len(d)), np.inf)
+    a, b = _trace_both(topo, pts, eye, d, t_max=t_max)
+    _assert_same(a, b)
+    assert ((a["face"] < 0) & hit).sum() > 100  # hits beyond t_max became misses
+    ign = np.where(hit & (rng.random(len(d)) < 0.5), full["face"], -1)
+    a, b = _trace_both(topo, pts, eye, d, ignore_tri=ign)
+    _assert_same(a, b)
+    passed = ign >= 0
+    assert (a["face"][passed] != full["face"][passed]).all()  # they went through
+    start, _ = trace._start_tets(topo, pts, eye[None, :])
+    sf = rng.integers(-1, 4, len(d)).astype(np.int8)
+    a, b = _trace_both(topo, pts, eye, d, start_face=sf, start=start)
+    _assert_same(a, b)
+
+
+@pytest.mark.parametrize("step_cap", [None, 3, 40])
+def test_render_with_packets_is_render_without(step_cap, monkeypatch):
+    """render()'s camera rays (coverage cull, tile prefixes, the float64 walk) by the packet
+    walk and by the scalar walk: the same image, depth, faces, steps and counters.  A step cap
+    below the tile prefixes' length exercises the lanes' cap offsets."""
+    mesh = _kuhn_box(n=8, lo=2, hi=6)
+    cam = Camera([1.2, 2.1, 7.6], [4.0, 4.0, 4.0], fov_deg=55, width=96, height=80)
+    kw = {} if step_cap is None else {"step_cap": step_cap}
+    calls = []
+    packets = trace._pk._trace_packets
+    monkeypatch.setattr(trace._pk, "_trace_packets",
+                        lambda *a: calls.append(len(a[5])) or packets(*a))
+    got = render(mesh, cam, **kw)
+    assert calls and calls[0] == 96 * 80  # the camera rays took the packet walk
+    monkeypatch.setattr(trace, "PACKET_MIN_RAYS", 1 << 62)  # the scalar walk only
+    ref = render(mesh, cam, **kw)
+    assert len(calls) == 1
+    for key in ("image", "depth", "face", "steps", "shadowed"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(ref, key), err_msg=key)
+    assert got.counters == ref.counters
+    assert got.lost == 0 and got.counters["tile_prefix_steps"] > 0
+    if step_cap == 3:  # below the prefixes' length: most rays stop at the cap
+        assert got.counters["primary_step_cap_hits"] > 1000
+    else:
+        assert got.step_cap_hits == 0 and (got.face >= 0).mean() > 0.3
