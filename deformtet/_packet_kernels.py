@@ -6,7 +6,9 @@ next record) whose branches the CPU predicts only in part.  Here ``LANES`` rays 
 together.  Their states live in small per-task arrays, one row per quantity and one column
 per ray.  One step of every lane is straight-line vector code, written as LLVM IR
 (``_packet_step``): ``GROUPS`` independent groups of ``W`` lanes, so the CPU overlaps the
-groups' chains.  The exit is chosen by selects, not branches.
+groups' chains.  The exit is chosen by selects, not branches.  The rows a step changes are
+double-buffered: the step reads one copy and writes the other, so that it needs no branch
+before committing (see ``_ND``).
 
 A lane whose ray ends is refilled at once with the task's next ray, so the vectors stay full.
 The indirect loads (tet records and vertex coordinates) are one scalar load per lane, inserted
@@ -52,13 +54,20 @@ W = 8
 GROUPS = 3
 LANES = W * GROUPS
 
-# rows of the int64 state S (LANES columns each)
-(_S_CODE, _S_STEPS, _S_ALIVE, _S_RAY, _S_I0, _S_I1, _S_I2, _S_KX, _S_KY, _S_KZ, _S_UT, _S_UF,
- _S_OFF, _S_NPRE) = range(14)
-_NS = 14
-# rows of the float64 state F
-(_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2, _F_SX, _F_SY) = range(8)
-_NF = 8
+# Rows of the int64 state S (LANES columns each).  The rows that a step changes are kept
+# twice, at offsets 0 and _ND (two buffers): a step reads one and writes the other, so each
+# lane group's values are written as soon as they are computed (no register holds them across
+# the groups), and a step left uncommitted for a tie leaves the current buffer intact.
+(_S_CODE, _S_STEPS, _S_I0, _S_I1, _S_I2, _S_UT, _S_UF) = range(7)
+_ND = 7
+(_S_ALIVE, _S_RAY, _S_KX, _S_KY, _S_KZ, _S_OFF, _S_NPRE) = range(2 * _ND, 2 * _ND + 7)
+_NS = 2 * _ND + 7
+# rows of the float64 state F: the carried face's coordinates twice (offsets 0 and _NDF), then
+# the ray's shears
+(_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2) = range(6)
+_NDF = 6
+(_F_SX, _F_SY) = range(2 * _NDF, 2 * _NDF + 2)
+_NF = 2 * _NDF + 2
 
 _TIED = 1 << 62  # _packet_step's result when a lane tied (nothing committed)
 
@@ -76,29 +85,44 @@ def _splat(v, t):
 
 
 class _Group:
-    """IR helpers for lane group h of the state arrays (row r, lanes h*W .. h*W + W - 1)."""
+    """IR helpers for lane group h of the state arrays (row r, lanes h*W .. h*W + W - 1); the
+    step reads the dynamic rows of buffer ``cur`` and writes those of the other one."""
 
-    def __init__(self, builder, R, P, S, F, h):
+    def __init__(self, builder, R, P, S, F, cur, h):
         self.b = builder
         self.R, self.P, self.S, self.F = R, P, S, F
         self.h = h
+        one = ir.Constant(_i64, 1)
+        other = builder.sub(one, cur)
+        self.rs = builder.mul(cur, ir.Constant(_i64, _ND * LANES))  # element offsets
+        self.ws = builder.mul(other, ir.Constant(_i64, _ND * LANES))
+        self.rf = builder.mul(cur, ir.Constant(_i64, _NDF * LANES))
+        self.wf = builder.mul(other, ir.Constant(_i64, _NDF * LANES))
 
-    def _row(self, base, row, t):
+    def _row(self, base, row, t, off=None):
         b = self.b
-        p = b.gep(base, [ir.Constant(_i64, row * LANES + self.h * W)])
-        return b.bitcast(p, t.as_pointer())
+        i = ir.Constant(_i64, row * LANES + self.h * W)
+        if off is not None:
+            i = b.add(i, off)
+        return b.bitcast(b.gep(base, [i]), t.as_pointer())
 
-    def s(self, row):
+    def s(self, row):  # a static row
         return self.b.load(self._row(self.S, row, _VI), align=8)
 
     def f(self, row):
         return self.b.load(self._row(self.F, row, _VF), align=8)
 
-    def put_s(self, row, v):
-        self.b.store(v, self._row(self.S, row, _VI), align=8)
+    def d(self, row):  # a dynamic row of the current buffer
+        return self.b.load(self._row(self.S, row, _VI, self.rs), align=8)
 
-    def put_f(self, row, v):
-        self.b.store(v, self._row(self.F, row, _VF), align=8)
+    def e(self, row):
+        return self.b.load(self._row(self.F, row, _VF, self.rf), align=8)
+
+    def put_d(self, row, v):  # a dynamic row of the other buffer
+        self.b.store(v, self._row(self.S, row, _VI, self.ws), align=8)
+
+    def put_e(self, row, v):
+        self.b.store(v, self._row(self.F, row, _VF, self.wf), align=8)
 
     def gather(self, base, idx, et):
         """base[idx] per lane: one scalar load per lane, inserted into a vector (int32 loads
@@ -128,15 +152,15 @@ def _step_values(g):
     lane): (tie mask, values for ``_step_commit``)."""
     b = g.b
     zero = _splat(0, _VI)
-    code = g.s(_S_CODE)
+    code = g.d(_S_CODE)
     k = b.and_(code, _splat(3, _VI))  # entry face of the tet entered
     ut = b.ashr(code, _splat(2, _VI))
     rb = b.shl(ut, _splat(3, _VI))
     l0 = b.zext(b.icmp_signed("==", k, zero), _VI)
     g0 = g.gather(g.R, b.add(rb, l0), _i32)
     ai = g.gather(g.R, b.add(rb, k), _i32)  # the apex
-    I0, I1, I2 = g.s(_S_I0), g.s(_S_I1), g.s(_S_I2)
-    X0, Y0, X1, Y1, X2, Y2 = (g.f(r) for r in (_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2))
+    I0, I1, I2 = g.d(_S_I0), g.d(_S_I1), g.d(_S_I2)
+    X0, Y0, X1, Y1, X2, Y2 = (g.e(r) for r in (_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2))
     r0 = b.icmp_signed("==", g0, I0)
     r2 = b.icmp_signed("==", g0, I2)
 
@@ -159,10 +183,11 @@ def _step_values(g):
                 b.fcmp_ordered("==", p1z, p2z))
     tie = b.and_(tie, b.icmp_signed("!=", g.s(_S_ALIVE), zero))  # idle lanes never tie
     # the scalar step's exit: sigma(a, x) < 0 and sigma(a, y) > 0: opposite z (l2);
-    # sigma(a, x) > 0 and sigma(a, z) < 0: opposite y (l1); otherwise opposite x (l0)
-    cx = b.fcmp_ordered("<", p1x, p2x)
+    # sigma(a, x) > 0 and sigma(a, z) < 0: opposite y (l1); otherwise opposite x (l0).  As in
+    # _side, a sign is +1 when p1 > p2 and -1 otherwise (also for a NaN, which is no tie)
+    cx = b.fcmp_unordered("<=", p1x, p2x)
     e2 = b.and_(cx, b.fcmp_ordered(">", p1y, p2y))
-    e1 = b.and_(b.not_(cx), b.fcmp_ordered("<", p1z, p2z))
+    e1 = b.and_(b.not_(cx), b.fcmp_unordered("<=", p1z, p2z))
     return tie, (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY)
 
 
@@ -181,21 +206,21 @@ def _step_commit(g, vals, cap):
 
     def second(x, z, y):
         return b.select(e2, x, b.select(e1, z, y))
-    g.put_s(_S_I0, first(YI, XI, ZI))
-    g.put_f(_F_X0, first(YX, XX, ZX))
-    g.put_f(_F_Y0, first(YY, XY, ZY))
-    g.put_s(_S_I1, second(XI, ZI, YI))
-    g.put_f(_F_X1, second(XX, ZX, YX))
-    g.put_f(_F_Y1, second(XY, ZY, YY))
-    g.put_s(_S_I2, ai)
-    g.put_f(_F_X2, aX)
-    g.put_f(_F_Y2, aY)
-    g.put_s(_S_UT, ut)
-    g.put_s(_S_UF, uf)
+    g.put_d(_S_I0, first(YI, XI, ZI))
+    g.put_e(_F_X0, first(YX, XX, ZX))
+    g.put_e(_F_Y0, first(YY, XY, ZY))
+    g.put_d(_S_I1, second(XI, ZI, YI))
+    g.put_e(_F_X1, second(XX, ZX, YX))
+    g.put_e(_F_Y1, second(XY, ZY, YY))
+    g.put_d(_S_I2, ai)
+    g.put_e(_F_X2, aX)
+    g.put_e(_F_Y2, aY)
+    g.put_d(_S_UT, ut)
+    g.put_d(_S_UF, uf)
     code = g.gather(g.R, b.add(rb, b.add(uf, _splat(4, _VI))), _i32)
-    g.put_s(_S_CODE, code)
-    steps = b.add(g.s(_S_STEPS), _splat(1, _VI))
-    g.put_s(_S_STEPS, steps)
+    g.put_d(_S_CODE, code)
+    steps = b.add(g.d(_S_STEPS), _splat(1, _VI))
+    g.put_d(_S_STEPS, steps)
     capv = b.insert_element(ir.Constant(_VI, ir.Undefined), cap, ir.Constant(_i32, 0))
     capv = b.shuffle_vector(capv, ir.Constant(_VI, ir.Undefined),
                             ir.Constant(ir.VectorType(_i32, W), [0] * W))
@@ -204,32 +229,26 @@ def _step_commit(g, vals, cap):
 
 
 @intrinsic
-def _packet_step(typingctx, R, P, S, F, cap):
+def _packet_step(typingctx, R, P, S, F, cur, cap):
     """One walk step of every lane of the states S (int64) and F (float64), (rows, LANES) C
-    arrays; R the flat int32 records, P the flat float64 points.  Returns the bits of the lanes
-    that are done, or ``_TIED`` with nothing written when a live lane's sign was a tie (the
-    caller then takes the scalar step)."""
-    sig = types.int64(R, P, S, F, cap)
+    arrays, from the dynamic rows of buffer cur (0 or 1) into those of the other; R the flat
+    int32 records, P the flat float64 points.  Returns the bits of the lanes that are done, or
+    ``_TIED`` when a live lane's sign was a tie (the written buffer is then to be discarded:
+    the caller takes the scalar step from buffer cur)."""
+    sig = types.int64(R, P, S, F, cur, cap)
 
     def codegen(context, builder, signature, args):
         ptr = [context.make_array(t)(context, builder, a).data
                for t, a in zip(signature.args[:4], args[:4])]
-        groups = [_Group(builder, *ptr, h) for h in range(GROUPS)]
-        res = cgutils.alloca_once_value(builder, ir.Constant(_i64, 0))
-        steps = [_step_values(g) for g in groups]  # every group's values first: one block
-        tie = steps[0][0]
-        for t, _ in steps[1:]:
-            tie = builder.or_(tie, t)
+        tie = None
+        done = ir.Constant(_i64, 0)
+        for h in range(GROUPS):  # each group's step written as soon as it is computed
+            g = _Group(builder, *ptr, args[4], h)
+            t, vals = _step_values(g)
+            tie = t if tie is None else builder.or_(tie, t)
+            done = builder.or_(done, _step_commit(g, vals, args[5]))
         tied = builder.icmp_unsigned("!=", builder.bitcast(tie, _i8), ir.Constant(_i8, 0))
-        with builder.if_else(tied, likely=False) as (then, otherwise):
-            with then:
-                builder.store(ir.Constant(_i64, _TIED), res)
-            with otherwise:
-                acc = ir.Constant(_i64, 0)
-                for g, (_, vals) in zip(groups, steps):
-                    acc = builder.or_(acc, _step_commit(g, vals, args[4]))
-                builder.store(acc, res)
-        return builder.load(res)
+        return builder.select(tied, ir.Constant(_i64, _TIED), done)
     return sig, codegen
 
 
@@ -249,36 +268,43 @@ _JIT = dict(cache=True, error_model="numpy", nogil=True)
 
 
 @nb.njit(inline="always", **_JIT)
-def _put_face(S, F, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2):
+def _put_face(S, F, cs, cf, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2):
     """The carried face (vertex ids and projected coordinates) of a lane."""
-    S[_S_I0, lane] = np.int64(i0)
-    S[_S_I1, lane] = np.int64(i1)
-    S[_S_I2, lane] = np.int64(i2)
-    F[_F_X0, lane] = X0
-    F[_F_Y0, lane] = Y0
-    F[_F_X1, lane] = X1
-    F[_F_Y1, lane] = Y1
-    F[_F_X2, lane] = X2
-    F[_F_Y2, lane] = Y2
+    S[_S_I0 + cs, lane] = np.int64(i0)
+    S[_S_I1 + cs, lane] = np.int64(i1)
+    S[_S_I2 + cs, lane] = np.int64(i2)
+    F[_F_X0 + cf, lane] = X0
+    F[_F_Y0 + cf, lane] = Y0
+    F[_F_X1 + cf, lane] = X1
+    F[_F_Y1 + cf, lane] = Y1
+    F[_F_X2 + cf, lane] = X2
+    F[_F_Y2 + cf, lane] = Y2
 
 
 @nb.njit(inline="always", **_JIT)
-def _finish_lane(R, P, S, F, lane, dirs, t_max, out_t, out_face, out_steps, out_status, out_tet,
-                 out_lface, out_bary, out_vid):
+def _lane_face(S, F, cs, cf, lane):
+    """The carried face of a lane: (i0, X0, Y0, i1, X1, Y1, i2, X2, Y2), ids as uint64."""
+    return (np.uint64(S[_S_I0 + cs, lane]), F[_F_X0 + cf, lane], F[_F_Y0 + cf, lane],
+            np.uint64(S[_S_I1 + cs, lane]), F[_F_X1 + cf, lane], F[_F_Y1 + cf, lane],
+            np.uint64(S[_S_I2 + cs, lane]), F[_F_X2 + cf, lane], F[_F_Y2 + cf, lane])
+
+
+@nb.njit(inline="always", **_JIT)
+def _finish_lane(R, P, S, F, cs, cf, lane, dirs, t_max, out_t, out_face, out_steps, out_status,
+                 out_tet, out_lface, out_bary, out_vid):
     """Write the outputs of the ray in ``lane`` (its walk has ended), as ``_trace_chunk``
     does; returns the triangle its walk reached (before the t_max test; -1 for none), for the
     ignored-triangle check."""
     i = S[_S_RAY, lane]
-    code = S[_S_CODE, lane]
+    code = S[_S_CODE + cs, lane]
     kz = np.uint64(S[_S_KZ, lane])
     status = ST_CAP if code >= 0 else (ST_MISS if code == -1 else ST_HIT)
     tri = -2 - code if code < -1 else -1
-    _end_walked(i, status, tri, S[_S_STEPS, lane] - S[_S_OFF, lane] + S[_S_NPRE, lane],
-                S[_S_UT, lane], S[_S_UF, lane], np.uint64(S[_S_I0, lane]), F[_F_X0, lane],
-                F[_F_Y0, lane], np.uint64(S[_S_I1, lane]), F[_F_X1, lane], F[_F_Y1, lane],
-                np.uint64(S[_S_I2, lane]), F[_F_X2, lane], F[_F_Y2, lane], P, kz, 0.0,
-                1.0 / dirs[i, kz], t_max, out_t, out_face, out_steps, out_status, out_tet,
-                out_lface, out_bary, out_vid)
+    i0, X0, Y0, i1, X1, Y1, i2, X2, Y2 = _lane_face(S, F, cs, cf, lane)
+    _end_walked(i, status, tri, S[_S_STEPS + cs, lane] - S[_S_OFF, lane] + S[_S_NPRE, lane],
+                S[_S_UT + cs, lane], S[_S_UF + cs, lane], i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P,
+                kz, 0.0, 1.0 / dirs[i, kz], t_max, out_t, out_face, out_steps, out_status,
+                out_tet, out_lface, out_bary, out_vid)
     return tri
 
 
@@ -296,9 +322,9 @@ def _alone(ins, outs, i):
 
 
 @nb.njit(**_JIT)
-def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max, step_cap,
-                  seq, TM, KD, PT, PG, PX, CV, lo, hi, out_t, out_face, out_steps, out_status,
-                  out_tet, out_lface, out_bary, out_vid):
+def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max,
+                  step_cap, seq, TM, KD, PT, PG, PX, CV, lo, hi, out_t, out_face, out_steps,
+                  out_status, out_tet, out_lface, out_bary, out_vid):
     """Rays seq[lo:hi] in LANES lanes (see the module docstring); returns (start searches and
     k-DOP culls of the rays handed to the scalar walk, packet steps taken by the scalar step
     because a lane tied)."""
@@ -319,19 +345,22 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
     use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
     t_eye = np.int64(start[0])
+    cur = 0  # the current buffer of the dynamic rows (see _ND)
+    cs = 0
+    cf = 0
     nxt = lo
     alive = 0
     for lane in range(LANES):
-        S[_S_CODE, lane] = -1
+        S[_S_CODE + cs, lane] = -1
     done = (1 << LANES) - 1
     while True:
         # ---- retire the lanes whose rays ended, refill them with the next rays
         while done:
             lane = _lowest_bit(done)
             done &= done - 1
-            while S[_S_CODE, lane] < 0 or S[_S_STEPS, lane] >= step_cap:
+            while S[_S_CODE + cs, lane] < 0 or S[_S_STEPS + cs, lane] >= step_cap:
                 if S[_S_ALIVE, lane]:
-                    tri = _finish_lane(R, P, S, F, lane, dirs, t_max, out_t, out_face,
+                    tri = _finish_lane(R, P, S, F, cs, cf, lane, dirs, t_max, out_t, out_face,
                                        out_steps, out_status, out_tet, out_lface, out_bary,
                                        out_vid)
                     S[_S_ALIVE, lane] = 0
@@ -378,10 +407,10 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                                 and _side(b, Xb, Yb, c, Xc, Yc, False) < 0
                                 and _side(c, Xc, Yc, a, Xa, Ya, False) < 0):
                             ok = True  # the carried face (a, c, b), as _trace_chunk
-                            _put_face(S, F, lane, a, Xa, Ya, c, Xc, Yc, b, Xb, Yb)
-                            S[_S_CODE, lane] = 4 * t0 + ef
-                            S[_S_UT, lane] = t0
-                            S[_S_UF, lane] = ef
+                            _put_face(S, F, cs, cf, lane, a, Xa, Ya, c, Xc, Yc, b, Xb, Yb)
+                            S[_S_CODE + cs, lane] = 4 * t0 + ef
+                            S[_S_UT + cs, lane] = t0
+                            S[_S_UF + cs, lane] = ef
                             steps = 0
                     else:  # starts inside the eye's tet: its exit face
                         j0 = np.uint64(R[rb])
@@ -398,7 +427,7 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                             q0 = _FVA[f, 0]
                             q1 = _FVA[f, 1]
                             q2 = _FVA[f, 2]
-                            _put_face(S, F, lane, R[rb + np.uint64(q0)],
+                            _put_face(S, F, cs, cf, lane, R[rb + np.uint64(q0)],
                                       _pick(q0, X0, X1, _pick(q0 - 2, X2, X3, X3)),
                                       _pick(q0, Y0, Y1, _pick(q0 - 2, Y2, Y3, Y3)),
                                       R[rb + np.uint64(q1)],
@@ -407,9 +436,9 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                                       R[rb + np.uint64(q2)],
                                       _pick(q2, X0, X1, _pick(q2 - 2, X2, X3, X3)),
                                       _pick(q2, Y0, Y1, _pick(q2 - 2, Y2, Y3, Y3)))
-                            S[_S_CODE, lane] = R[rb + _U4 + np.uint64(f)]
-                            S[_S_UT, lane] = t0
-                            S[_S_UF, lane] = f
+                            S[_S_CODE + cs, lane] = R[rb + _U4 + np.uint64(f)]
+                            S[_S_UT + cs, lane] = t0
+                            S[_S_UF + cs, lane] = f
                             steps = 1
                     if not ok:  # anything else: the scalar walk, for this ray alone
                         s_, c_ = _alone(ins, outs, i)
@@ -419,7 +448,7 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     # the walk's own cap is max(1, step_cap - npre) (as _trace_chunk); the lane
                     # counts from step_cap - that, so that every lane is done at step_cap
                     off = step_cap - max(1, step_cap - npre)
-                    S[_S_STEPS, lane] = steps + off
+                    S[_S_STEPS + cs, lane] = steps + off
                     S[_S_OFF, lane] = off
                     S[_S_NPRE, lane] = npre
                     S[_S_KX, lane] = kx
@@ -435,35 +464,38 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                 if not got:
                     # no rays left: an idle lane in a valid state that steps harmlessly (tet
                     # 0, never at the cap, never a tie) until the chunk's last ray ends
-                    S[_S_CODE, lane] = 0
-                    S[_S_STEPS, lane] = -(1 << 40)
+                    S[_S_CODE + cs, lane] = 0
+                    S[_S_STEPS + cs, lane] = -(1 << 40)
                     break
         if alive == 0:
             break
         # ---- one step of every lane
-        r = _packet_step(R, P, S, F, np.int64(step_cap))
-        if r == _TIED:  # a tie: every live lane takes the scalar step (exact stage, tie-break)
+        r = _packet_step(R, P, S, F, np.int64(cur), np.int64(step_cap))
+        if r != _TIED:  # the step is in the other buffer
+            cur = 1 - cur
+            cs = cur * _ND
+            cf = cur * _NDF
+        else:  # a tie: every live lane takes the scalar step (exact stage, tie-break)
             tied += 1
             r = 0
             for lane in range(LANES):
                 if S[_S_ALIVE, lane] == 0:
                     continue
-                code = S[_S_CODE, lane]
+                i0, X0, Y0, i1, X1, Y1, i2, X2, Y2 = _lane_face(S, F, cs, cf, lane)
+                steps = S[_S_STEPS + cs, lane]
                 (_, _, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
                  Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, np.uint64(S[_S_KX, lane]),
                              np.uint64(S[_S_KY, lane]), np.uint64(S[_S_KZ, lane]),
-                             F[_F_SX, lane], F[_F_SY, lane], code, S[_S_STEPS, lane],
-                             np.uint64(S[_S_UT, lane]), np.uint64(S[_S_UF, lane]),
-                             np.uint64(S[_S_I0, lane]), F[_F_X0, lane], F[_F_Y0, lane],
-                             np.uint64(S[_S_I1, lane]), F[_F_X1, lane], F[_F_Y1, lane],
-                             np.uint64(S[_S_I2, lane]), F[_F_X2, lane], F[_F_Y2, lane],
-                             np.int64(-1), S[_S_STEPS, lane] + 1, False, TM, np.uint32(0))
+                             F[_F_SX, lane], F[_F_SY, lane], S[_S_CODE + cs, lane], steps,
+                             np.uint64(S[_S_UT + cs, lane]), np.uint64(S[_S_UF + cs, lane]),
+                             i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(-1), steps + 1, False,
+                             TM, np.uint32(0))
                 code = np.int64(R[ut * _U8 + _U4 + uf])
-                S[_S_CODE, lane] = code
-                S[_S_STEPS, lane] = steps
-                S[_S_UT, lane] = np.int64(ut)
-                S[_S_UF, lane] = np.int64(uf)
-                _put_face(S, F, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2)
+                S[_S_CODE + cs, lane] = code
+                S[_S_STEPS + cs, lane] = steps
+                S[_S_UT + cs, lane] = np.int64(ut)
+                S[_S_UF + cs, lane] = np.int64(uf)
+                _put_face(S, F, cs, cf, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2)
                 if code < 0 or steps >= step_cap:
                     r |= 1 << lane
         done = r
@@ -487,9 +519,8 @@ def _trace_packets(R, NB, pts, exact32, origins, dirs, start, start_face, ignore
     for c in prange(nchunk):
         lo = c * ch
         hi = min(n, lo + ch)
-        searched[c], culled[c], tied[c] = _packet_chunk(R, NB, pts, exact32, origins, dirs, start, start_face,
-                                               ignore_tri, t_max, step_cap, seq, TM, KD, PT, PG,
-                                               PX, CV, lo, hi, out_t, out_face, out_steps,
-                                               out_status, out_tet, out_lface, out_bary,
-                                               out_vid)
+        searched[c], culled[c], tied[c] = _packet_chunk(
+            R, NB, pts, exact32, origins, dirs, start, start_face, ignore_tri, t_max, step_cap,
+            seq, TM, KD, PT, PG, PX, CV, lo, hi, out_t, out_face, out_steps, out_status, out_tet,
+            out_lface, out_bary, out_vid)
     return searched.sum(), culled.sum(), tied.sum()
