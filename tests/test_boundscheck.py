@@ -2,8 +2,9 @@
 with numba's bounds checking on (``NUMBA_BOUNDSCHECK=1``, its own empty cache, so every kernel
 is compiled with the checks).  The shipped kernels run without checks, so an out-of-bounds read
 that an optimisation happens to remove (an early-exit test on an empty mask array, say) would
-otherwise go unseen.  float64 only: the float32 paths compile the same indexing (about 35 s
-more)."""
+otherwise go unseen.  The render's camera rays take the packet walk, whose numba-level indexing
+is checked too (the loads in its LLVM IR are not; see ``_packet_kernels``).  float64 only: the
+float32 paths compile the same indexing (about 35 s more)."""
 import os
 import subprocess
 import sys
@@ -11,7 +12,7 @@ import textwrap
 
 SCRIPT = textwrap.dedent("""
     import numpy as np
-    from deformtet import TetMesh, intersect, render
+    from deformtet import TetMesh, intersect, render, trace
     from deformtet.camera import Camera
     from deformtet.study.extremes import kuhn_lattice
 
@@ -26,9 +27,13 @@ SCRIPT = textwrap.dedent("""
         r = intersect(mesh, o, d, early_exit=early_exit)
         assert r.lost == 0 and (r.face >= 0).any()
     cam = Camera([3.0, 3.2, 5.7], [3.0, 3.0, 3.0], fov_deg=50, width=24, height=24)
+    packets = trace._pk._trace_packets
+    calls = []
+    trace._pk._trace_packets = lambda *a: calls.append(1) or packets(*a)
     for coverage in (True, False):  # no masks for the kept camera rays; masks for all
         img = render(mesh, cam, coverage=coverage)
         assert img.lost == 0 and (img.face >= 0).any() and img.counters["shadow_rays"] > 0
+    assert calls  # the camera rays took the packet walk
     print("bounds ok")
 """)
 
