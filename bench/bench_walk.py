@@ -10,10 +10,10 @@ render()'s 16x16 tile order, the ray arrays permuted into that order and one sha
 as render() passes them; float64 also with render()'s tile prefixes, their per-frame
 computation included in the time), render()'s whole primary-ray path ("render() f64": the
 camera coverage cull and the tile prefixes; "render() f32": the coverage cull; their per-frame
-computation included; as in render(), the rays the coverage cull keeps take no early exit; the
-float64 path by the packet walk, as render() traces it, and "render() f64 scalar" the same
-rays by the scalar walk) and Embree's trace of the same rays in the same order, with 1 thread
-and with all threads. Reported per configuration: tets visited per ray (all rays, and rays that
+computation included; as in render(), the rays the coverage cull keeps take no early exit)
+and Embree's trace of the same rays in the same order, with 1 thread and with all threads.
+Every ray gets one start tet, as render() passes, so the float64 rows take the packet walk;
+"walk f64 scalar" and "render() f64 scalar" trace the same rays by the scalar walk. Reported per configuration: tets visited per ray (all rays, and rays that
 hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
 repeat, the figure least disturbed by other processes on a shared machine), rays per second and
 the walk / Embree trace-time ratio (medians). Every configuration runs once per repeat, in
@@ -117,14 +117,15 @@ def main(argv=None):
         m, act = m if prefix_tiles else (m, None)
         return m, act, time.perf_counter() - t_c
 
-    def walk(prec, cull=None, cover=False):
+    def walk(prec, cull=None, cover=False, packets=None):
         cv, _, t_c = coverage(prec) if cover else (None, None, 0.0)
         if cull is None:  # with the coverage cull, no early exit (as render() traces)
             cull = culls[prec] if cv is None else trace._no_cull(topo)
-        r = trace._trace_prepared(topo, pts[prec], prec, orig, d,
-                                  start if cv is None else start[:1], tmax,
+        # one start tet for every ray, as render() passes for its camera rays
+        r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start[:1], tmax,
                                   trace.DEFAULT_STEP_CAP, cull=cull,
-                                  hull=hulls[prec] if cv is None else False, coverage=cv)
+                                  hull=hulls[prec] if cv is None else False, coverage=cv,
+                                  packets=packets)
         r["seconds"] += t_c
         return r
 
@@ -140,9 +141,7 @@ def main(argv=None):
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
                                  args.size, PREFIX_TILE, cull, tiles=tiles, active=act)
         t_p = time.perf_counter() - t_p
-        # render() passes one start tet for its camera rays (start[:1])
-        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d,
-                                  start if cv is None else start[:1], tmax,
+        r = trace._trace_prepared(topo, pts["float64"], "float64", orig, d, start[:1], tmax,
                                   trace.DEFAULT_STEP_CAP, cull=cull,
                                   hull=hulls["float64"] if cv is None else False, prefix=pf,
                                   coverage=cv, packets=packets)
@@ -155,6 +154,7 @@ def main(argv=None):
     for p in trace.PRECISIONS:
         walk(p)
         walk(p, cover=True)
+    walk("float64", packets=False)
     walk_prefix()
     walk_prefix(cover=True)
     walk_prefix(cover=True, packets=False)
@@ -176,6 +176,7 @@ def main(argv=None):
     for threads in (args.threads or sorted({1, all_threads})):
         numba.set_num_threads(threads)
         configs = [("float64", "walk f64", lambda: walk("float64")),
+                   ("float64s", "walk f64 scalar", lambda: walk("float64", packets=False)),
                    ("float32", "walk f32", lambda: walk("float32")),
                    ("prefix", "walk f64 + prefixes", walk_prefix),
                    ("render64", "render() f64", lambda: walk_prefix(cover=True)),
@@ -223,13 +224,15 @@ def main(argv=None):
     same_pf = (np.array_equal(rpf["face"], r64["face"]) and np.array_equal(rpf["t"], r64["t"])
                and np.array_equal(rpf["steps"], r64["steps"]))
     print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
-    rp, rs = results[(last, "render64")][1], results[(last, "render64s")][1]
-    walked = rs["steps"] > 0
-    same_pk = (all(np.array_equal(rp[k], rs[k]) for k in ("t", "face", "steps", "status"))
-               and all(np.array_equal(rp[k][walked], rs[k][walked])
-                       for k in ("tet", "lface", "bary", "vid")))
-    print(f"render() f64: the packet walk's outputs equal the scalar walk's, bit for bit: "
-          f"{same_pk}; packet steps redone by the scalar step for a tie: {rp['packet_ties']}")
+    for kp, ks in (("float64", "float64s"), ("render64", "render64s")):
+        rp, rs = results[(last, kp)][1], results[(last, ks)][1]
+        walked = rs["steps"] > 0
+        same_pk = (all(np.array_equal(rp[k], rs[k]) for k in ("t", "face", "steps", "status"))
+                   and all(np.array_equal(rp[k][walked], rs[k][walked])
+                           for k in ("tet", "lface", "bary", "vid")))
+        print(f"{'render() f64' if kp == 'render64' else 'walk f64'}: the packet walk's outputs "
+              f"equal the scalar walk's, bit for bit: {same_pk}; packet steps redone by the "
+              f"scalar step for a tie: {rp['packet_ties']}")
     for key, prec in (("render64", "float64"), ("render32", "float32")):
         rc = results[(last, key)][1]
         rw = results[(last, prec)][1]

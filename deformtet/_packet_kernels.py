@@ -42,9 +42,10 @@ from numba import prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, ST_CAP, ST_HIT,
-                            ST_MISS, _end_walked, _pick, _pierced, _proj_at, _ray_frame, _side,
-                            _trace_chunk, _walk)
+from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
+                            ST_MISS, _end_unwalked, _end_walked, _kdop_miss, _kdop_offsets,
+                            _pick, _pierced, _proj_at, _ray_cull_mask, _ray_frame, _side,
+                            _trace_chunk, _walk, _world_eye)
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
 #: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
@@ -58,10 +59,10 @@ LANES = W * GROUPS
 # twice, at offsets 0 and _ND (two buffers): a step reads one and writes the other, so each
 # lane group's values are written as soon as they are computed (no register holds them across
 # the groups), and a step left uncommitted for a tie leaves the current buffer intact.
-(_S_CODE, _S_STEPS, _S_I0, _S_I1, _S_I2, _S_UT, _S_UF) = range(7)
-_ND = 7
-(_S_ALIVE, _S_RAY, _S_KX, _S_KY, _S_KZ, _S_OFF, _S_NPRE) = range(2 * _ND, 2 * _ND + 7)
-_NS = 2 * _ND + 7
+(_S_CODE, _S_STEPS, _S_I0, _S_I1, _S_I2, _S_UT, _S_UF, _S_M0, _S_M1, _S_M2) = range(10)
+_ND = 10  # M0..M2: the early-exit masks of the carried face's vertices (with masks only)
+(_S_ALIVE, _S_RAY, _S_KX, _S_KY, _S_KZ, _S_OFF, _S_NPRE, _S_RMASK) = range(2 * _ND, 2 * _ND + 8)
+_NS = 2 * _ND + 8
 # rows of the float64 state F: the carried face's coordinates twice (offsets 0 and _NDF), then
 # the ray's shears
 (_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2) = range(6)
@@ -88,9 +89,10 @@ class _Group:
     """IR helpers for lane group h of the state arrays (row r, lanes h*W .. h*W + W - 1); the
     step reads the dynamic rows of buffer ``cur`` and writes those of the other one."""
 
-    def __init__(self, builder, R, P, S, F, cur, h):
+    def __init__(self, builder, R, P, S, F, cur, h, TM=None):
         self.b = builder
         self.R, self.P, self.S, self.F = R, P, S, F
+        self.TM = TM  # the early-exit masks per vertex (uint32), or None: no early exit
         self.h = h
         one = ir.Constant(_i64, 1)
         other = builder.sub(one, cur)
@@ -124,16 +126,18 @@ class _Group:
     def put_e(self, row, v):
         self.b.store(v, self._row(self.F, row, _VF, self.wf), align=8)
 
-    def gather(self, base, idx, et):
+    def gather(self, base, idx, et, unsigned=False):
         """base[idx] per lane: one scalar load per lane, inserted into a vector (int32 loads
-        sign-extended to int64)."""
+        sign- or, if unsigned, zero-extended to int64)."""
         b = self.b
         ptr = b.bitcast(base, et.as_pointer())
         v = ir.Constant(ir.VectorType(et, W), ir.Undefined)
         for lane in range(W):
             i = b.extract_element(idx, ir.Constant(_i32, lane))
             v = b.insert_element(v, b.load(b.gep(ptr, [i])), ir.Constant(_i32, lane))
-        return v if et == _dbl else b.sext(v, _VI)
+        if et == _dbl:
+            return v
+        return b.zext(v, _VI) if unsigned else b.sext(v, _VI)
 
     def fma(self, a, x, c):
         fn = cgutils.get_or_insert_function(self.b.module, ir.FunctionType(_VF, [_VF] * 3),
@@ -182,20 +186,29 @@ def _step_values(g):
     tie = b.or_(b.or_(b.fcmp_ordered("==", p1x, p2x), b.fcmp_ordered("==", p1y, p2y)),
                 b.fcmp_ordered("==", p1z, p2z))
     tie = b.and_(tie, b.icmp_signed("!=", g.s(_S_ALIVE), zero))  # idle lanes never tie
+    masks = None
+    if g.TM is not None:
+        # the scalar walk's early exit, tested on entering: the carried face's masks and the
+        # ray's; such a lane computes no sign (no tie) and ends as a miss
+        M0, M1, M2 = g.d(_S_M0), g.d(_S_M1), g.d(_S_M2)
+        early = b.icmp_signed("!=", b.and_(b.and_(M0, M1), b.and_(M2, g.s(_S_RMASK))), zero)
+        tie = b.and_(tie, b.not_(early))
+        MX, MY, MZ = rot(M0, M1, M2)
+        masks = (early, MX, MY, MZ, g.gather(g.TM, ai, _i32, unsigned=True))
     # the scalar step's exit: sigma(a, x) < 0 and sigma(a, y) > 0: opposite z (l2);
     # sigma(a, x) > 0 and sigma(a, z) < 0: opposite y (l1); otherwise opposite x (l0).  As in
     # _side, a sign is +1 when p1 > p2 and -1 otherwise (also for a NaN, which is no tie)
     cx = b.fcmp_unordered("<=", p1x, p2x)
     e2 = b.and_(cx, b.fcmp_ordered(">", p1y, p2y))
     e1 = b.and_(b.not_(cx), b.fcmp_unordered("<=", p1z, p2z))
-    return tie, (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY)
+    return tie, (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY, masks)
 
 
 def _step_commit(g, vals, cap):
     """Write group g's step (the new carried face, tet, exit face, next code and steps);
     returns the bits of its lanes that are done (a face code < 0, or the step cap)."""
     b = g.b
-    (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY) = vals
+    (k, l0, ut, rb, ai, aX, aY, e2, e1, XI, YI, ZI, XX, YX, ZX, XY, YY, ZY, masks) = vals
     kk = b.add(k, k)
     l1 = b.and_(b.lshr(_splat(_FV1, _VI), kk), _splat(3, _VI))
     l2 = b.and_(b.lshr(_splat(_FV2, _VI), kk), _splat(3, _VI))
@@ -206,18 +219,26 @@ def _step_commit(g, vals, cap):
 
     def second(x, z, y):
         return b.select(e2, x, b.select(e1, z, y))
-    g.put_d(_S_I0, first(YI, XI, ZI))
-    g.put_e(_F_X0, first(YX, XX, ZX))
-    g.put_e(_F_Y0, first(YY, XY, ZY))
-    g.put_d(_S_I1, second(XI, ZI, YI))
-    g.put_e(_F_X1, second(XX, ZX, YX))
-    g.put_e(_F_Y1, second(XY, ZY, YY))
-    g.put_d(_S_I2, ai)
-    g.put_e(_F_X2, aX)
-    g.put_e(_F_Y2, aY)
+    keep = (lambda new, row, get: new) if masks is None else \
+        (lambda new, row, get: b.select(masks[0], get(row), new))  # early lanes: unchanged
+    g.put_d(_S_I0, keep(first(YI, XI, ZI), _S_I0, g.d))
+    g.put_e(_F_X0, keep(first(YX, XX, ZX), _F_X0, g.e))
+    g.put_e(_F_Y0, keep(first(YY, XY, ZY), _F_Y0, g.e))
+    g.put_d(_S_I1, keep(second(XI, ZI, YI), _S_I1, g.d))
+    g.put_e(_F_X1, keep(second(XX, ZX, YX), _F_X1, g.e))
+    g.put_e(_F_Y1, keep(second(XY, ZY, YY), _F_Y1, g.e))
+    g.put_d(_S_I2, keep(ai, _S_I2, g.d))
+    g.put_e(_F_X2, keep(aX, _F_X2, g.e))
+    g.put_e(_F_Y2, keep(aY, _F_Y2, g.e))
     g.put_d(_S_UT, ut)
-    g.put_d(_S_UF, uf)
+    g.put_d(_S_UF, keep(uf, _S_UF, g.d))
     code = g.gather(g.R, b.add(rb, b.add(uf, _splat(4, _VI))), _i32)
+    if masks is not None:
+        early, MX, MY, MZ, ma = masks
+        g.put_d(_S_M0, keep(first(MY, MX, MZ), _S_M0, g.d))
+        g.put_d(_S_M1, keep(second(MX, MZ, MY), _S_M1, g.d))
+        g.put_d(_S_M2, keep(ma, _S_M2, g.d))
+        code = b.select(early, _splat(-1, _VI), code)  # entered beyond the box: a miss
     g.put_d(_S_CODE, code)
     steps = b.add(g.d(_S_STEPS), _splat(1, _VI))
     g.put_d(_S_STEPS, steps)
@@ -228,6 +249,25 @@ def _step_commit(g, vals, cap):
     return g.bits(done)
 
 
+def _packet_codegen(masked):
+    def codegen(context, builder, signature, args):
+        n = 5 if masked else 4
+        ptr = [context.make_array(t)(context, builder, a).data
+               for t, a in zip(signature.args[:n], args[:n])]
+        tm = ptr.pop(2) if masked else None
+        cur, cap = args[n], args[n + 1]
+        tie = None
+        done = ir.Constant(_i64, 0)
+        for h in range(GROUPS):  # each group's step written as soon as it is computed
+            g = _Group(builder, *ptr, cur, h, TM=tm)
+            t, vals = _step_values(g)
+            tie = t if tie is None else builder.or_(tie, t)
+            done = builder.or_(done, _step_commit(g, vals, cap))
+        tied = builder.icmp_unsigned("!=", builder.bitcast(tie, _i8), ir.Constant(_i8, 0))
+        return builder.select(tied, ir.Constant(_i64, _TIED), done)
+    return codegen
+
+
 @intrinsic
 def _packet_step(typingctx, R, P, S, F, cur, cap):
     """One walk step of every lane of the states S (int64) and F (float64), (rows, LANES) C
@@ -235,21 +275,14 @@ def _packet_step(typingctx, R, P, S, F, cur, cap):
     int32 records, P the flat float64 points.  Returns the bits of the lanes that are done, or
     ``_TIED`` when a live lane's sign was a tie (the written buffer is then to be discarded:
     the caller takes the scalar step from buffer cur)."""
-    sig = types.int64(R, P, S, F, cur, cap)
+    return types.int64(R, P, S, F, cur, cap), _packet_codegen(False)
 
-    def codegen(context, builder, signature, args):
-        ptr = [context.make_array(t)(context, builder, a).data
-               for t, a in zip(signature.args[:4], args[:4])]
-        tie = None
-        done = ir.Constant(_i64, 0)
-        for h in range(GROUPS):  # each group's step written as soon as it is computed
-            g = _Group(builder, *ptr, args[4], h)
-            t, vals = _step_values(g)
-            tie = t if tie is None else builder.or_(tie, t)
-            done = builder.or_(done, _step_commit(g, vals, args[5]))
-        tied = builder.icmp_unsigned("!=", builder.bitcast(tie, _i8), ir.Constant(_i8, 0))
-        return builder.select(tied, ir.Constant(_i64, _TIED), done)
-    return sig, codegen
+
+@intrinsic
+def _packet_step_masked(typingctx, R, P, TM, S, F, cur, cap):
+    """``_packet_step`` with the scalar walk's early exit: TM the early-exit masks per vertex
+    (uint32), the rows M0..M2 the carried faces' and RMASK the rays' masks."""
+    return types.int64(R, P, TM, S, F, cur, cap), _packet_codegen(True)
 
 
 @intrinsic
@@ -279,6 +312,14 @@ def _put_face(S, F, cs, cf, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2):
     F[_F_Y1 + cf, lane] = Y1
     F[_F_X2 + cf, lane] = X2
     F[_F_Y2 + cf, lane] = Y2
+
+
+@nb.njit(inline="always", **_JIT)
+def _put_masks(S, TM, cs, lane):
+    """The early-exit masks of a lane's carried face (with masks only)."""
+    S[_S_M0 + cs, lane] = TM[S[_S_I0 + cs, lane]]
+    S[_S_M1 + cs, lane] = TM[S[_S_I1 + cs, lane]]
+    S[_S_M2 + cs, lane] = TM[S[_S_I2 + cs, lane]]
 
 
 @nb.njit(inline="always", **_JIT)
@@ -344,6 +385,12 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
     pnt = PG[2]
     use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
+    use_tm = TM.shape[0] > 0  # early exit (as _trace_chunk)
+    use_kd = KD.shape[0] == 2 * N_KDOP  # k-DOP cull; the origin is shared: offsets once
+    AB = np.empty(2 * N_KDOP)
+    if use_kd:
+        ex, ey, ez = _world_eye(origins)
+        _kdop_offsets(ex, ey, ez, KD, AB)
     t_eye = np.int64(start[0])
     cur = 0  # the current buffer of the dynamic rows (see _ND)
     cs = 0
@@ -394,6 +441,14 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                             t0 = PT[tl, 0]
                             ef = PT[tl, 1]
                             npre = PT[tl, 2]
+                    if use_kd and (ef < 0 or npre > 0) and _kdop_miss(dirs[i, 0], dirs[i, 1],
+                                                                      dirs[i, 2], AB):
+                        culled += 1  # the half-line misses the constrained faces' k-DOP
+                        _end_unwalked(i, ST_MISS, 0, t0, out_t, out_face, out_steps,
+                                      out_status, out_tet, out_lface, out_bary, out_vid)
+                        continue
+                    rmask = (_ray_cull_mask(dirs[i, 0], dirs[i, 1], dirs[i, 2]) if use_tm
+                             else np.uint32(0))
                     rb = np.uint64(t0) * _U8
                     ok = False
                     if ef >= 0:  # entered through ef: its three signs must all be -1
@@ -422,6 +477,12 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
                         X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
                         f, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, False)
+                        if (f >= 0 and en >= 0 and use_tm
+                                and TM[j0] & TM[j1] & TM[j2] & TM[j3] & rmask):
+                            # the whole start tet is beyond the box, moving away
+                            _end_unwalked(i, ST_MISS, 1, t0, out_t, out_face, out_steps,
+                                          out_status, out_tet, out_lface, out_bary, out_vid)
+                            continue
                         if f >= 0 and en >= 0:
                             ok = True
                             q0 = _FVA[f, 0]
@@ -448,6 +509,9 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     # the walk's own cap is max(1, step_cap - npre) (as _trace_chunk); the lane
                     # counts from step_cap - that, so that every lane is done at step_cap
                     off = step_cap - max(1, step_cap - npre)
+                    if use_tm:
+                        _put_masks(S, TM, cs, lane)
+                        S[_S_RMASK, lane] = np.int64(rmask)
                     S[_S_STEPS + cs, lane] = steps + off
                     S[_S_OFF, lane] = off
                     S[_S_NPRE, lane] = npre
@@ -470,7 +534,10 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
         if alive == 0:
             break
         # ---- one step of every lane
-        r = _packet_step(R, P, S, F, np.int64(cur), np.int64(step_cap))
+        if use_tm:
+            r = _packet_step_masked(R, P, TM, S, F, np.int64(cur), np.int64(step_cap))
+        else:
+            r = _packet_step(R, P, S, F, np.int64(cur), np.int64(step_cap))
         if r != _TIED:  # the step is in the other buffer
             cur = 1 - cur
             cs = cur * _ND
@@ -483,19 +550,36 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     continue
                 i0, X0, Y0, i1, X1, Y1, i2, X2, Y2 = _lane_face(S, F, cs, cf, lane)
                 steps = S[_S_STEPS + cs, lane]
-                (_, _, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-                 Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, np.uint64(S[_S_KX, lane]),
-                             np.uint64(S[_S_KY, lane]), np.uint64(S[_S_KZ, lane]),
-                             F[_F_SX, lane], F[_F_SY, lane], S[_S_CODE + cs, lane], steps,
-                             np.uint64(S[_S_UT + cs, lane]), np.uint64(S[_S_UF + cs, lane]),
-                             i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(-1), steps + 1, False,
-                             TM, np.uint32(0))
-                code = np.int64(R[ut * _U8 + _U4 + uf])
+                ukx = np.uint64(S[_S_KX, lane])
+                uky = np.uint64(S[_S_KY, lane])
+                ukz = np.uint64(S[_S_KZ, lane])
+                code = S[_S_CODE + cs, lane]
+                ut = np.uint64(S[_S_UT + cs, lane])
+                uf = np.uint64(S[_S_UF + cs, lane])
+                # one step of the scalar walk (its step cap one step ahead), the early exit
+                # compiled in only with masks, as in _trace_chunk
+                if use_tm:
+                    (st, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+                     Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, ukx, uky, ukz, F[_F_SX, lane],
+                                 F[_F_SY, lane], code, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2,
+                                 X2, Y2, np.int64(-1), steps + 1, True, TM,
+                                 np.uint32(S[_S_RMASK, lane]))
+                else:
+                    (st, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
+                     Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, ukx, uky, ukz, F[_F_SX, lane],
+                                 F[_F_SY, lane], code, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2,
+                                 X2, Y2, np.int64(-1), steps + 1, False, TM, np.uint32(0))
+                # the face code the walk stands at: the next one (capped), the hit triangle's,
+                # or -1 (the domain boundary, or an early exit)
+                code = (np.int64(R[ut * _U8 + _U4 + uf]) if st == ST_CAP
+                        else (-2 - tri if st == ST_HIT else np.int64(-1)))
                 S[_S_CODE + cs, lane] = code
                 S[_S_STEPS + cs, lane] = steps
                 S[_S_UT + cs, lane] = np.int64(ut)
                 S[_S_UF + cs, lane] = np.int64(uf)
                 _put_face(S, F, cs, cf, lane, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2)
+                if use_tm:
+                    _put_masks(S, TM, cs, lane)
                 if code < 0 or steps >= step_cap:
                     r |= 1 << lane
         done = r

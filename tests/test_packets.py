@@ -23,16 +23,18 @@ def _integer_dirs(comps=(0, 1, -1, 2, -2, 4, -4, 3)):
 
 
 def _trace_both(topo, pts, eye, d, *, t_max=None, ignore_tri=None, start_face=None,
-                step_cap=trace.DEFAULT_STEP_CAP, prefix=None, coverage=None, start=None):
-    """The same rays traced by the packet walk and by the scalar walk: (packets, scalar)."""
+                step_cap=trace.DEFAULT_STEP_CAP, prefix=None, coverage=None, start=None,
+                cull=False):
+    """The same rays traced by the packet walk and by the scalar walk: (packets, scalar).
+    cull: False walks every ray to its end; None takes the early-exit masks and the k-DOP."""
     n = len(d)
     if start is None:
         start, _ = trace._start_tets(topo, pts, eye[None, :])
     t_max = np.full(n, np.inf) if t_max is None else t_max
     runs = [trace._trace_prepared(topo, pts, "float64", eye[None, :].copy(), d, start[:1], t_max,
                                   step_cap, start_face=start_face, ignore_tri=ignore_tri,
-                                  cull=False, hull=False, prefix=prefix, coverage=coverage,
-                                  packets=p)
+                                  cull=cull, hull=None if cull is None else False,
+                                  prefix=prefix, coverage=coverage, packets=p)
             for p in (None, False)]
     assert runs[0]["packet_ties"] >= 0, "the packet walk did not run"
     assert runs[1]["packet_ties"] == -1
@@ -50,9 +52,10 @@ def _assert_same(a, b, walked=None):
     assert a["searched"] == b["searched"] and a["culled"] == b["culled"]
 
 
+@pytest.mark.parametrize("cull", [False, None], ids=["to_the_end", "masks_and_kdop"])
 @pytest.mark.parametrize("eye", [(3.0, 3.0, 3.0), (3.5, 3.0, 2.5), (1.0, 1.0, 5.0),
                                  (0.5, 5.5, 3.0), (3.25, 2.75, 4.5)])
-def test_packet_walk_is_the_scalar_walk_on_lattice_ties(eye):
+def test_packet_walk_is_the_scalar_walk_on_lattice_ties(eye, cull):
     """Eyes on the lattice (a vertex inside the box, an edge midpoint, a vertex outside, a cube
     centre, a generic point) and integer directions: rays through vertices and along edges and
     faces, so that edge signs tie and the packet walk must take the scalar step; an eye on a
@@ -63,17 +66,18 @@ def test_packet_walk_is_the_scalar_walk_on_lattice_ties(eye):
     eye = np.array(eye)
     d = _integer_dirs()
     assert len(d) * trace.EYE_FRAME_RAYS_PER_POINT >= len(pts)  # the eye's frame: packets
-    a, b = _trace_both(topo, pts, eye, d)
+    a, b = _trace_both(topo, pts, eye, d, cull=cull)
     _assert_same(a, b)
     assert (a["status"] == 3).sum() == 0 and (a["status"] == 2).sum() == 0  # lost, capped
     assert (a["face"] >= 0).sum() > 10
-    if eye[0] == round(eye[0]) and eye[1] == round(eye[1]):  # axis rays through vertices
-        assert a["packet_ties"] > 0
+    if eye[0] == round(eye[0]) and eye[1] == round(eye[1]) and cull is False:
+        assert a["packet_ties"] > 0  # axis rays through vertices
     if tuple(eye) == (3.0, 3.0, 3.0):
         assert a["searched"] > 0  # the start search ran (for the scalar walk's rays)
 
 
-def test_packet_walk_ties_in_a_lattice_frame():
+@pytest.mark.parametrize("cull", [False, None], ids=["to_the_end", "masks_and_kdop"])
+def test_packet_walk_ties_in_a_lattice_frame(cull):
     """Many ties on the packet path: an eye inside a tet, (4.25, 3.75, 7.5), and unnormalised
     directions (a, b, -4) with integer a, b, so that the ray frame's shears are dyadic and every
     projected vertex is exact.  A ray then passes exactly through the lattice vertices at
@@ -85,11 +89,38 @@ def test_packet_walk_ties_in_a_lattice_frame():
     eye = np.array([4.25, 3.75, 7.5])
     ab = np.stack(np.meshgrid(np.arange(-16, 17), np.arange(-16, 17), indexing="ij"), -1)
     d = np.column_stack([ab.reshape(-1, 2), np.full(ab.shape[0] * ab.shape[1], -4.0)])
-    a, b = _trace_both(topo, pts, eye, d)
+    a, b = _trace_both(topo, pts, eye, d, cull=cull)
     _assert_same(a, b)
+    if cull is None:  # the early exit and the k-DOP ended rays that walk on without them
+        full = _trace_both(topo, pts, eye, d)[0]
+        assert a["culled"] > 0 and a["steps"].sum() < full["steps"].sum()
+        assert (a["steps"][a["face"] < 0] > 0).any()
     assert a["searched"] == 0  # every ray on the packet path
     assert a["packet_ties"] > 10 and (a["face"] >= 0).sum() > 50
     assert (a["status"] == 3).sum() == 0 and (a["status"] == 2).sum() == 0
+
+
+def test_packet_walk_early_exits_and_ties_in_one_step():
+    """Two constrained boxes, [1, 3]^3 and [5, 7]^3: rays through the gap between them walk
+    inside the k-DOP and leave the surfaces' box, so they end by the early exit, while rays
+    through lattice vertices tie; with dyadic directions as above, packet steps hold both (the
+    scalar step must then take the early exit too)."""
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
+    mesh = TetMesh.from_tets(pts, tets, labels.astype(int))
+    topo = trace._topology(mesh)
+    pts = topo.points(mesh, "float64")
+    eye = np.array([3.75, 4.25, 7.5])
+    ab = np.stack(np.meshgrid(np.arange(-12, 13), np.arange(-12, 13), indexing="ij"), -1)
+    ab = ab.reshape(-1, 2) / 2.0
+    d = np.column_stack([ab, np.full(len(ab), -4.0)])
+    a, b = _trace_both(topo, pts, eye, d, cull=None)
+    _assert_same(a, b)
+    full = _trace_both(topo, pts, eye, d)[0]
+    np.testing.assert_array_equal(a["face"], full["face"])
+    early = (a["face"] < 0) & (a["steps"] > 0) & (a["steps"] < full["steps"])
+    assert early.sum() > 20 and a["packet_ties"] > 0
 
 
 def test_packet_walk_caps_tmax_ignored_triangles_and_start_faces():
@@ -106,8 +137,8 @@ def test_packet_walk_caps_tmax_ignored_triangles_and_start_faces():
     full, _ = _trace_both(topo, pts, eye, d)
     hit = full["face"] >= 0
     assert 0.2 < hit.mean() < 0.95
-    for cap in (1, 2, 5, 9):
-        a, b = _trace_both(topo, pts, eye, d, step_cap=cap)
+    for cap, cull in itertools.product((1, 2, 5, 9), (False, None)):
+        a, b = _trace_both(topo, pts, eye, d, step_cap=cap, cull=cull)
         _assert_same(a, b)
         assert (a["status"] == 2).sum() > 100  # capped rays
     t_max = np.where(rng.random(len(d)) < 0.5, full["t"] * rng.uniform(0.5, 1.5, len(d)), np.inf)
@@ -121,18 +152,21 @@ def test_packet_walk_caps_tmax_ignored_triangles_and_start_faces():
     assert (a["face"][passed] != full["face"][passed]).all()  # they went through
     start, _ = trace._start_tets(topo, pts, eye[None, :])
     sf = rng.integers(-1, 4, len(d)).astype(np.int8)
-    a, b = _trace_both(topo, pts, eye, d, start_face=sf, start=start)
-    _assert_same(a, b)
+    for cull in (False, None):
+        a, b = _trace_both(topo, pts, eye, d, start_face=sf, start=start, cull=cull)
+        _assert_same(a, b)
 
 
+@pytest.mark.parametrize("coverage", [True, False])
 @pytest.mark.parametrize("step_cap", [None, 3, 40])
-def test_render_with_packets_is_render_without(step_cap, monkeypatch):
+def test_render_with_packets_is_render_without(step_cap, coverage, monkeypatch):
     """render()'s camera rays (coverage cull, tile prefixes, the float64 walk) by the packet
     walk and by the scalar walk: the same image, depth, faces, steps and counters.  A step cap
     below the tile prefixes' length exercises the lanes' cap offsets."""
     mesh = _kuhn_box(n=8, lo=2, hi=6)
     cam = Camera([1.2, 2.1, 7.6], [4.0, 4.0, 4.0], fov_deg=55, width=96, height=80)
-    kw = {} if step_cap is None else {"step_cap": step_cap}
+    kw = {"coverage": coverage} if step_cap is None else {"step_cap": step_cap,
+                                                          "coverage": coverage}
     calls = []
     packets = trace._pk._trace_packets
     monkeypatch.setattr(trace._pk, "_trace_packets",
