@@ -28,10 +28,13 @@ Bit for bit the scalar walk:
   no exit from the eye's tet (a start search), an unconfirmed tile-prefix or start-face entry,
   or a hit on their ignored triangle.
 
-It serves rays with one shared origin, traced in its frame (float64 points translated to
-the eye), with one start tet and no early-exit masks or k-DOP cull: render()'s camera rays
-under the coverage cull.  ``trace._trace_prepared`` chooses it; every other trace takes
-``_walk_kernels._trace_rays``.
+The early exit beyond the constrained faces' box (``_walk_kernels._walk``) is a second
+variant of the step (``_packet_step_masked``): the carried face's masks are three more rows,
+and the apex's is loaded per step.  The k-DOP cull is tested when a lane takes its ray.
+
+It serves rays with one shared origin, traced in its frame (float64 points translated to the
+eye), and one start tet: render()'s camera rays, with or without the coverage cull.
+``trace._trace_prepared`` chooses it; every other trace takes ``_walk_kernels._trace_rays``.
 """
 from __future__ import annotations
 
@@ -592,8 +595,7 @@ def _trace_packets(R, NB, pts, exact32, origins, dirs, start, start_face, ignore
                    out_status, out_tet, out_lface, out_bary, out_vid):
     """``_walk_kernels._trace_rays`` (the same arguments and outputs, bit for bit) by packets:
     prange over chunks of ch rays.  Only for float64 points already translated to the one
-    origin (origins (3,)), one start tet (start (1,)), and empty TM and KD
-    (``trace._trace_prepared`` checks).  Returns (start searches, k-DOP culls, packet steps
+    origin (origins (3,)) and one start tet (start (1,)) (``trace._trace_prepared`` checks).  Returns (start searches, k-DOP culls, packet steps
     taken by the scalar step because a lane tied)."""
     n = dirs.shape[0]
     nchunk = (n + ch - 1) // ch

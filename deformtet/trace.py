@@ -597,9 +597,9 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
     in the rays' order); such a ray's "tet", "lface", "bary" and "vid" entries are left
     unwritten (they are read for hits only).  packets: None to take the packet walk where it
-    applies (float64 rays from one origin traced in its frame, one start tet, no early-exit
-    masks, no k-DOP cull, at least ``PACKET_MIN_RAYS`` rays; its outputs are the scalar walk's,
-    bit for bit), False for the scalar walk always (for comparisons)."""
+    applies (float64 rays from one origin traced in its frame, one start tet, at least
+    ``PACKET_MIN_RAYS`` rays; its outputs are the scalar walk's, bit for bit), False for the
+    scalar walk always (for comparisons)."""
     n = len(dirs)
     if len(start) not in (1, n):  # the kernel reads start[0] or start[i] unchecked
         raise ValueError(f"start must hold one tet or one per ray ({n}), got {len(start)}")
