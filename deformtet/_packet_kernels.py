@@ -57,6 +57,8 @@ from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, S
 W = 8
 GROUPS = 3
 LANES = W * GROUPS
+# a group's lanes are one byte of the done mask, and bit 62 is _TIED
+assert W == 8 and LANES <= 62
 
 # Rows of the int64 state S (LANES columns each).  The rows that a step changes are kept
 # twice, at offsets 0 and _ND (two buffers): a step reads one and writes the other, so each
@@ -252,6 +254,15 @@ def _step_commit(g, vals, cap):
     return g.bits(done)
 
 
+def _packet_types_ok(R, P, S, F, TM=None):
+    """The arrays the IR reads as they are laid out: int32 records, float64 points, int64 and
+    float64 states, all C-contiguous (and uint32 masks)."""
+    arrs = (R, P, S, F) + (() if TM is None else (TM,))
+    want = (types.int32, types.float64, types.int64, types.float64, types.uint32)
+    return all(isinstance(a, types.Array) and a.layout == "C" and a.dtype == t
+               for a, t in zip(arrs, want))
+
+
 def _packet_codegen(masked):
     def codegen(context, builder, signature, args):
         n = 5 if masked else 4
@@ -278,6 +289,8 @@ def _packet_step(typingctx, R, P, S, F, cur, cap):
     int32 records, P the flat float64 points.  Returns the bits of the lanes that are done, or
     ``_TIED`` when a live lane's sign was a tie (the written buffer is then to be discarded:
     the caller takes the scalar step from buffer cur)."""
+    if not _packet_types_ok(R, P, S, F):
+        return None
     return types.int64(R, P, S, F, cur, cap), _packet_codegen(False)
 
 
@@ -285,6 +298,8 @@ def _packet_step(typingctx, R, P, S, F, cur, cap):
 def _packet_step_masked(typingctx, R, P, TM, S, F, cur, cap):
     """``_packet_step`` with the scalar walk's early exit: TM the early-exit masks per vertex
     (uint32), the rows M0..M2 the carried faces' and RMASK the rays' masks."""
+    if not _packet_types_ok(R, P, S, F, TM):
+        return None
     return types.int64(R, P, TM, S, F, cur, cap), _packet_codegen(True)
 
 

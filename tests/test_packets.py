@@ -89,6 +89,10 @@ def test_packet_walk_ties_in_a_lattice_frame(cull):
     eye = np.array([4.25, 3.75, 7.5])
     ab = np.stack(np.meshgrid(np.arange(-16, 17), np.arange(-16, 17), indexing="ij"), -1)
     d = np.column_stack([ab.reshape(-1, 2), np.full(ab.shape[0] * ab.shape[1], -4.0)])
+    for cap in (2, 3, 5):  # lanes reaching the cap in a tied step
+        a, b = _trace_both(topo, pts, eye, d, cull=cull, step_cap=cap)
+        _assert_same(a, b)
+        assert a["packet_ties"] > 0 and (a["status"] == 2).sum() > 100
     a, b = _trace_both(topo, pts, eye, d, cull=cull)
     _assert_same(a, b)
     if cull is None:  # the early exit and the k-DOP ended rays that walk on without them
