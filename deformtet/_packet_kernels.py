@@ -28,13 +28,15 @@ Bit for bit the scalar walk:
   no exit from the eye's tet (a start search), an unconfirmed tile-prefix or start-face entry,
   or a hit on their ignored triangle.
 
-The early exit beyond the constrained faces' box (``_walk_kernels._walk``) is a second
-variant of the step (``_packet_step_masked``): the carried face's masks are three more rows,
-and the apex's is loaded per step.  The k-DOP cull is tested when a lane takes its ray.
+The early exit beyond the constrained faces' box (``_walk_kernels._walk``) is a variant of
+the step (``_packet_step_masked``): the carried face's masks are three more rows, and the
+apex's is loaded per step.  Rays with their own origins (shadow rays, ``intersect``) take the
+``_world`` variants, which subtract each lane's origin from the apex before projecting it (in
+the eye's frame the origin is zero and the points are already translated).  The k-DOP cull is
+tested when a lane takes its ray.
 
-It serves rays with one shared origin, traced in its frame (float64 points translated to the
-eye), and one start tet: render()'s camera rays, with or without the coverage cull.
-``trace._trace_prepared`` chooses it; every other trace takes ``_walk_kernels._trace_rays``.
+It serves every float64 trace of at least ``trace.PACKET_MIN_RAYS`` rays: camera rays, shadow
+rays and ``intersect``.  float32 traces take ``_walk_kernels._trace_rays``.
 """
 from __future__ import annotations
 
@@ -46,9 +48,9 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
-                            ST_MISS, _end_unwalked, _end_walked, _kdop_miss, _kdop_offsets,
-                            _pick, _pierced, _proj_at, _ray_cull_mask, _ray_frame, _side,
-                            _trace_chunk, _walk, _world_eye)
+                            ST_MISS, _end_unwalked, _end_walked, _eye_frame, _kdop_miss,
+                            _kdop_offsets, _pick, _pierced, _proj_at, _ray_cull_mask,
+                            _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye)
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
 #: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
@@ -72,8 +74,8 @@ _NS = 2 * _ND + 8
 # the ray's shears
 (_F_X0, _F_Y0, _F_X1, _F_Y1, _F_X2, _F_Y2) = range(6)
 _NDF = 6
-(_F_SX, _F_SY) = range(2 * _NDF, 2 * _NDF + 2)
-_NF = 2 * _NDF + 2
+(_F_SX, _F_SY, _F_OX, _F_OY, _F_OZ) = range(2 * _NDF, 2 * _NDF + 5)
+_NF = 2 * _NDF + 5  # OX..OZ: the ray's origin, axes permuted (world frame only)
 
 _TIED = 1 << 62  # _packet_step's result when a lane tied (nothing committed)
 
@@ -94,8 +96,9 @@ class _Group:
     """IR helpers for lane group h of the state arrays (row r, lanes h*W .. h*W + W - 1); the
     step reads the dynamic rows of buffer ``cur`` and writes those of the other one."""
 
-    def __init__(self, builder, R, P, S, F, cur, h, TM=None):
+    def __init__(self, builder, R, P, S, F, cur, h, TM=None, world=False):
         self.b = builder
+        self.world = world  # per-ray origins (rows OX..OZ), not the eye's frame
         self.R, self.P, self.S, self.F = R, P, S, F
         self.TM = TM  # the early-exit masks per vertex (uint32), or None: no early exit
         self.h = h
@@ -183,7 +186,11 @@ def _step_values(g):
     px = g.gather(g.P, b.add(a3, g.s(_S_KX)), _dbl)
     py = g.gather(g.P, b.add(a3, g.s(_S_KY)), _dbl)
     pz = g.gather(g.P, b.add(a3, g.s(_S_KZ)), _dbl)
-    aX = g.fma(b.fneg(g.f(_F_SX)), pz, px)  # _proj in the eye's frame
+    if g.world:  # _proj: relative to the ray's origin (in the eye's frame it is 0: no sub)
+        px = b.fsub(px, g.f(_F_OX))
+        py = b.fsub(py, g.f(_F_OY))
+        pz = b.fsub(pz, g.f(_F_OZ))
+    aX = g.fma(b.fneg(g.f(_F_SX)), pz, px)
     aY = g.fma(b.fneg(g.f(_F_SY)), pz, py)
     p1x, p2x = b.fmul(aX, XY), b.fmul(aY, XX)  # sigma(apex, v): sign of p1 - p2
     p1y, p2y = b.fmul(aX, YY), b.fmul(aY, YX)
@@ -263,7 +270,7 @@ def _packet_types_ok(R, P, S, F, TM=None):
                for a, t in zip(arrs, want))
 
 
-def _packet_codegen(masked):
+def _packet_codegen(masked, world):
     def codegen(context, builder, signature, args):
         n = 5 if masked else 4
         ptr = [context.make_array(t)(context, builder, a).data
@@ -273,7 +280,7 @@ def _packet_codegen(masked):
         tie = None
         done = ir.Constant(_i64, 0)
         for h in range(GROUPS):  # each group's step written as soon as it is computed
-            g = _Group(builder, *ptr, cur, h, TM=tm)
+            g = _Group(builder, *ptr, cur, h, TM=tm, world=world)
             t, vals = _step_values(g)
             tie = t if tie is None else builder.or_(tie, t)
             done = builder.or_(done, _step_commit(g, vals, cap))
@@ -282,25 +289,33 @@ def _packet_codegen(masked):
     return codegen
 
 
-@intrinsic
-def _packet_step(typingctx, R, P, S, F, cur, cap):
+def _step_intrinsic(masked, world):
     """One walk step of every lane of the states S (int64) and F (float64), (rows, LANES) C
     arrays, from the dynamic rows of buffer cur (0 or 1) into those of the other; R the flat
-    int32 records, P the flat float64 points.  Returns the bits of the lanes that are done, or
-    ``_TIED`` when a live lane's sign was a tie (the written buffer is then to be discarded:
-    the caller takes the scalar step from buffer cur)."""
-    if not _packet_types_ok(R, P, S, F):
-        return None
-    return types.int64(R, P, S, F, cur, cap), _packet_codegen(False)
+    int32 records, P the flat float64 points (TM the early-exit masks per vertex, uint32, when
+    masked: the scalar walk's early exit, with the rows M0..M2 and RMASK; world: the rays'
+    origins in rows OX..OZ, else the eye's frame).  Returns the bits of the lanes that are
+    done, or ``_TIED`` when a live lane's sign was a tie (the written buffer is then to be
+    discarded: the caller takes the scalar step from buffer cur)."""
+    if masked:
+        def typer(typingctx, R, P, TM, S, F, cur, cap):
+            if not _packet_types_ok(R, P, S, F, TM):
+                return None
+            return types.int64(R, P, TM, S, F, cur, cap), _packet_codegen(True, world)
+    else:
+        def typer(typingctx, R, P, S, F, cur, cap):
+            if not _packet_types_ok(R, P, S, F):
+                return None
+            return types.int64(R, P, S, F, cur, cap), _packet_codegen(False, world)
+    name = "_packet_step" + ("_masked" if masked else "") + ("_world" if world else "")
+    typer.__name__ = typer.__qualname__ = name  # one distinct intrinsic per variant
+    return intrinsic(typer)
 
 
-@intrinsic
-def _packet_step_masked(typingctx, R, P, TM, S, F, cur, cap):
-    """``_packet_step`` with the scalar walk's early exit: TM the early-exit masks per vertex
-    (uint32), the rows M0..M2 the carried faces' and RMASK the rays' masks."""
-    if not _packet_types_ok(R, P, S, F, TM):
-        return None
-    return types.int64(R, P, TM, S, F, cur, cap), _packet_codegen(True)
+_packet_step = _step_intrinsic(False, False)
+_packet_step_masked = _step_intrinsic(True, False)
+_packet_step_world = _step_intrinsic(False, True)
+_packet_step_masked_world = _step_intrinsic(True, True)
 
 
 @intrinsic
@@ -362,8 +377,8 @@ def _finish_lane(R, P, S, F, cs, cf, lane, dirs, t_max, out_t, out_face, out_ste
     i0, X0, Y0, i1, X1, Y1, i2, X2, Y2 = _lane_face(S, F, cs, cf, lane)
     _end_walked(i, status, tri, S[_S_STEPS + cs, lane] - S[_S_OFF, lane] + S[_S_NPRE, lane],
                 S[_S_UT + cs, lane], S[_S_UF + cs, lane], i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P,
-                kz, 0.0, 1.0 / dirs[i, kz], t_max, out_t, out_face, out_steps, out_status,
-                out_tet, out_lface, out_bary, out_vid)
+                kz, F[_F_OZ, lane], 1.0 / dirs[i, kz], t_max, out_t, out_face, out_steps,
+                out_status, out_tet, out_lface, out_bary, out_vid)
     return tri
 
 
@@ -404,12 +419,14 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
     use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
     use_tm = TM.shape[0] > 0  # early exit (as _trace_chunk)
-    use_kd = KD.shape[0] == 2 * N_KDOP  # k-DOP cull; the origin is shared: offsets once
+    use_kd = KD.shape[0] == 2 * N_KDOP  # k-DOP cull (offsets once for a shared origin)
+    eye = _eye_frame(origins)  # compile-time: one origin, the points translated to it
+    shared = eye or origins.shape[0] == 1
+    shared_start = start.shape[0] == 1
     AB = np.empty(2 * N_KDOP)
-    if use_kd:
+    if use_kd and shared:
         ex, ey, ez = _world_eye(origins)
         _kdop_offsets(ex, ey, ez, KD, AB)
-    t_eye = np.int64(start[0])
     cur = 0  # the current buffer of the dynamic rows (see _ND)
     cs = 0
     cf = 0
@@ -450,7 +467,11 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     ukx = np.uint64(kx)
                     uky = np.uint64(ky)
                     ukz = np.uint64(kz)
-                    t0 = t_eye
+                    ox, oy, oz = _ray_origin(origins, i)
+                    okx = _pick(kx, ox, oy, oz)
+                    oky = _pick(ky, ox, oy, oz)
+                    okz = _pick(kz, ox, oy, oz)
+                    t0 = np.int64(start[0] if shared_start else start[i])
                     ef = np.int64(start_face[i])
                     npre = 0
                     if use_pre:
@@ -459,8 +480,11 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                             t0 = PT[tl, 0]
                             ef = PT[tl, 1]
                             npre = PT[tl, 2]
-                    if use_kd and (ef < 0 or npre > 0) and _kdop_miss(dirs[i, 0], dirs[i, 1],
-                                                                      dirs[i, 2], AB):
+                    at_origin = ef < 0 or npre > 0
+                    if use_kd and at_origin and not shared:
+                        _kdop_offsets(ox, oy, oz, KD, AB)
+                    if use_kd and at_origin and _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                                           AB):
                         culled += 1  # the half-line misses the constrained faces' k-DOP
                         _end_unwalked(i, ST_MISS, 0, t0, out_t, out_face, out_steps,
                                       out_status, out_tet, out_lface, out_bary, out_vid)
@@ -473,9 +497,9 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
                         b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
                         c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
-                        Xa, Ya = _proj_at(P, a, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
-                        Xb, Yb = _proj_at(P, b, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
-                        Xc, Yc = _proj_at(P, c, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
                         if (_side(a, Xa, Ya, b, Xb, Yb, False) < 0
                                 and _side(b, Xb, Yb, c, Xc, Yc, False) < 0
                                 and _side(c, Xc, Yc, a, Xa, Ya, False) < 0):
@@ -490,10 +514,10 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         j1 = np.uint64(R[rb + _U1])
                         j2 = np.uint64(R[rb + _U2])
                         j3 = np.uint64(R[rb + _U3])
-                        X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
-                        X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
-                        X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
-                        X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, 0.0, 0.0, 0.0, sx, sy, False)
+                        X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
                         f, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, False)
                         if (f >= 0 and en >= 0 and use_tm
                                 and TM[j0] & TM[j1] & TM[j2] & TM[j3] & rmask):
@@ -538,6 +562,9 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     S[_S_KZ, lane] = kz
                     F[_F_SX, lane] = sx
                     F[_F_SY, lane] = sy
+                    F[_F_OX, lane] = okx
+                    F[_F_OY, lane] = oky
+                    F[_F_OZ, lane] = okz
                     S[_S_RAY, lane] = i
                     S[_S_ALIVE, lane] = 1
                     alive += 1
@@ -552,10 +579,14 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
         if alive == 0:
             break
         # ---- one step of every lane
-        if use_tm:
+        if eye and use_tm:  # (eye is a compile-time constant: two of the four compile)
             r = _packet_step_masked(R, P, TM, S, F, np.int64(cur), np.int64(step_cap))
-        else:
+        elif eye:
             r = _packet_step(R, P, S, F, np.int64(cur), np.int64(step_cap))
+        elif use_tm:
+            r = _packet_step_masked_world(R, P, TM, S, F, np.int64(cur), np.int64(step_cap))
+        else:
+            r = _packet_step_world(R, P, S, F, np.int64(cur), np.int64(step_cap))
         if r != _TIED:  # the step is in the other buffer
             cur = 1 - cur
             cs = cur * _ND
@@ -578,13 +609,15 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                 # compiled in only with masks, as in _trace_chunk
                 if use_tm:
                     (st, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-                     Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, ukx, uky, ukz, F[_F_SX, lane],
+                     Y2) = _walk(R, NB, P, False, F[_F_OX, lane], F[_F_OY, lane],
+                                 F[_F_OZ, lane], ukx, uky, ukz, F[_F_SX, lane],
                                  F[_F_SY, lane], code, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2,
                                  X2, Y2, np.int64(-1), steps + 1, True, TM,
                                  np.uint32(S[_S_RMASK, lane]))
                 else:
                     (st, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-                     Y2) = _walk(R, NB, P, False, 0.0, 0.0, 0.0, ukx, uky, ukz, F[_F_SX, lane],
+                     Y2) = _walk(R, NB, P, False, F[_F_OX, lane], F[_F_OY, lane],
+                                 F[_F_OZ, lane], ukx, uky, ukz, F[_F_SX, lane],
                                  F[_F_SY, lane], code, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2,
                                  X2, Y2, np.int64(-1), steps + 1, False, TM, np.uint32(0))
                 # the face code the walk stands at: the next one (capped), the hit triangle's,
@@ -609,9 +642,9 @@ def _trace_packets(R, NB, pts, exact32, origins, dirs, start, start_face, ignore
                    step_cap, seq, TM, KD, PT, PG, PX, CV, ch, out_t, out_face, out_steps,
                    out_status, out_tet, out_lface, out_bary, out_vid):
     """``_walk_kernels._trace_rays`` (the same arguments and outputs, bit for bit) by packets:
-    prange over chunks of ch rays.  Only for float64 points already translated to the one
-    origin (origins (3,)) and one start tet (start (1,)) (``trace._trace_prepared`` checks).  Returns (start searches, k-DOP culls, packet steps
-    taken by the scalar step because a lane tied)."""
+    prange over chunks of ch rays.  Only for float64 points (``trace._trace_prepared``
+    checks).  Returns (start searches, k-DOP culls, packet steps taken by the scalar step
+    because a lane tied)."""
     n = dirs.shape[0]
     nchunk = (n + ch - 1) // ch
     searched = np.zeros(nchunk, np.int64)

@@ -642,8 +642,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
             _k._chunk_size(n, numba.get_num_threads()), out_t, out_face, out_steps, out_status,
             out_tet, out_lface, out_bary, out_vid)
     tied = -1  # packet steps redone by the scalar step for a tie; -1: the scalar walk traced
-    if (packets is not False and origins.ndim == 1 and len(start) == 1
-            and n >= PACKET_MIN_RAYS):  # origins (3,): float64, eye frame
+    if packets is not False and precision == "float64" and n >= PACKET_MIN_RAYS:
         searched, culled, tied = _pk._trace_packets(*args)
     else:
         searched, culled = _k._trace_rays(*args)

@@ -127,6 +127,43 @@ def test_packet_walk_early_exits_and_ties_in_one_step():
     assert early.sum() > 20 and a["packet_ties"] > 0
 
 
+@pytest.mark.parametrize("cull", [False, None], ids=["to_the_end", "masks_and_kdop"])
+def test_packet_walk_with_per_ray_origins(cull, monkeypatch):
+    """Rays with their own origins and start tets (the world-frame variants of the step):
+    origins on the half-integer lattice (vertices, edge and face midpoints, cube centres, so
+    that some starts need the start search) and integer directions (ties), traced directly
+    and through intersect()."""
+    mesh = _kuhn_box()
+    topo = trace._topology(mesh)
+    pts = topo.points(mesh, "float64")
+    rng = np.random.default_rng(3)
+    g = np.arange(1, 12) / 2.0
+    o = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    o = o[~(((o >= 2) & (o <= 4)).all(axis=1) & ((o == 2) | (o == 4)).any(axis=1))]
+    d = _integer_dirs()
+    pick = rng.integers(0, len(o), 6000)
+    o, d = o[pick], d[rng.integers(0, len(d), 6000)]
+    start, _ = trace._start_tets(topo, pts, o)
+    runs = [trace._trace_prepared(topo, pts, "float64", o, d, start, np.full(len(d), np.inf),
+                                  trace.DEFAULT_STEP_CAP, cull=cull,
+                                  hull=None if cull is None else False, packets=p)
+            for p in (None, False)]
+    assert runs[0]["packet_ties"] > 0 and runs[1]["packet_ties"] == -1
+    _assert_same(*runs)
+    assert runs[0]["searched"] > 0 and (runs[0]["status"] == 3).sum() == 0
+    calls = []
+    packets = trace._pk._trace_packets
+    monkeypatch.setattr(trace._pk, "_trace_packets",
+                        lambda *a: calls.append(len(a[5])) or packets(*a))
+    got = trace.intersect(mesh, o, d)
+    assert calls and calls[0] == len(d)  # intersect took the packet walk
+    monkeypatch.setattr(trace, "PACKET_MIN_RAYS", 1 << 62)
+    ref = trace.intersect(mesh, o, d)
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)
+    assert got.lost == ref.lost == 0 and got.start_searches == ref.start_searches
+
+
 def test_packet_walk_caps_tmax_ignored_triangles_and_start_faces():
     """The rest of _trace_chunk's contract on the packet path: step caps at every depth, a
     finite t_max, an ignored triangle (the packet walk hands that ray to the scalar walk) and
@@ -164,9 +201,10 @@ def test_packet_walk_caps_tmax_ignored_triangles_and_start_faces():
 @pytest.mark.parametrize("coverage", [True, False])
 @pytest.mark.parametrize("step_cap", [None, 3, 40])
 def test_render_with_packets_is_render_without(step_cap, coverage, monkeypatch):
-    """render()'s camera rays (coverage cull, tile prefixes, the float64 walk) by the packet
-    walk and by the scalar walk: the same image, depth, faces, steps and counters.  A step cap
-    below the tile prefixes' length exercises the lanes' cap offsets."""
+    """render()'s camera rays (with and without the coverage cull, tile prefixes) and shadow
+    rays (their own origins, start faces and ignored triangles) by the packet walk and by the
+    scalar walk: the same image, depth, faces, steps, shadows and counters.  A step cap below
+    the tile prefixes' length exercises the lanes' cap offsets."""
     mesh = _kuhn_box(n=8, lo=2, hi=6)
     cam = Camera([1.2, 2.1, 7.6], [4.0, 4.0, 4.0], fov_deg=55, width=96, height=80)
     kw = {"coverage": coverage} if step_cap is None else {"step_cap": step_cap,
@@ -177,9 +215,11 @@ def test_render_with_packets_is_render_without(step_cap, coverage, monkeypatch):
                         lambda *a: calls.append(len(a[5])) or packets(*a))
     got = render(mesh, cam, **kw)
     assert calls and calls[0] == 96 * 80  # the camera rays took the packet walk
+    assert got.counters["shadow_rays"] in calls[1:]  # and so did the shadow rays
+    n_calls = len(calls)
     monkeypatch.setattr(trace, "PACKET_MIN_RAYS", 1 << 62)  # the scalar walk only
     ref = render(mesh, cam, **kw)
-    assert len(calls) == 1
+    assert len(calls) == n_calls
     for key in ("image", "depth", "face", "steps", "shadowed"):
         np.testing.assert_array_equal(getattr(got, key), getattr(ref, key), err_msg=key)
     assert got.counters == ref.counters
