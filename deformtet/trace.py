@@ -54,10 +54,14 @@ TILE_PREFIX_MAX = 4096
 #: float32 vertex.
 EYE_FRAME_RAYS_PER_POINT = 8
 
-#: Rays per trace from which ``_trace_prepared`` takes the packet walk
-#: (``_packet_kernels._trace_packets``) where it applies: each parallel task sets up small
-#: per-lane state arrays, so a few rays gain nothing.
+#: Rays per float64 trace from which ``_trace_prepared`` takes the packet walk
+#: (``_packet_kernels._trace_packets``), and its least rays per parallel task: a task's last
+#: rays walk with idle lanes beside them, so a few rays gain nothing.  Measured (scratch, the
+#: benchmark's hit rays in tile order, one thread, medians of 61, packets / scalar): 64 rays
+#: 1.09-1.10x, 256 rays 0.98-1.04x, 512 rays 0.95-1.05x, 2,048 rays 0.76-0.80x; tasks of at
+#: least 256 rays gave the lower figures at 256-1,024 rays.
 PACKET_MIN_RAYS = 256
+PACKET_MIN_CHUNK = 256
 
 # id(mesh.tets) -> (weak reference to that array, _Topology); frames made by mesh.with_points share
 # the tets array, so they share the layout
@@ -596,10 +600,9 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     must be the pixels they were computed for: in pixel order, or given their tiles);
     coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
     in the rays' order); such a ray's "tet", "lface", "bary" and "vid" entries are left
-    unwritten (they are read for hits only).  packets: None to take the packet walk where it
-    applies (float64 rays from one origin traced in its frame, one start tet, at least
-    ``PACKET_MIN_RAYS`` rays; its outputs are the scalar walk's, bit for bit), False for the
-    scalar walk always (for comparisons)."""
+    unwritten (they are read for hits only).  packets: None to take the packet walk
+    (``_packet_kernels``) for a float64 trace of at least ``PACKET_MIN_RAYS`` rays (its outputs
+    are the scalar walk's, bit for bit), False for the scalar walk always (for comparisons)."""
     n = len(dirs)
     if len(start) not in (1, n):  # the kernel reads start[0] or start[i] unchecked
         raise ValueError(f"start must hold one tet or one per ray ({n}), got {len(start)}")
@@ -636,13 +639,15 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
         # one origin: trace in its frame (the same numbers, one subtraction less per vertex)
         origins = np.ascontiguousarray(origins[0], dtype=np.float64)
         pts = _k._translated(pts, origins)
+    use_packets = packets is not False and precision == "float64" and n >= PACKET_MIN_RAYS
+    ch = _k._chunk_size(n, numba.get_num_threads())
     args = (topo.rec, topo.nbr, pts, precision == "float32", origins, dirs, start, start_face,
             ignore_tri, t_max, int(step_cap), seq, cull, hull, pt, pg, px,
             _NO_COVERAGE if coverage is None else coverage,
-            _k._chunk_size(n, numba.get_num_threads()), out_t, out_face, out_steps, out_status,
-            out_tet, out_lface, out_bary, out_vid)
+            max(ch, PACKET_MIN_CHUNK) if use_packets else ch, out_t, out_face, out_steps,
+            out_status, out_tet, out_lface, out_bary, out_vid)
     tied = -1  # packet steps redone by the scalar step for a tie; -1: the scalar walk traced
-    if packets is not False and precision == "float64" and n >= PACKET_MIN_RAYS:
+    if use_packets:
         searched, culled, tied = _pk._trace_packets(*args)
     else:
         searched, culled = _k._trace_rays(*args)
