@@ -54,8 +54,10 @@ from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, S
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
 #: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
-#: (scratch, the benchmark's frame, one thread, medians of 21-31: 2 groups 0.88-0.93x of the
-#: scalar walk's time, 3 groups 0.85-0.87x, 4 groups 0.92-1.03x).
+#: (scratch, render()'s camera rays of the benchmark's frame, each count compiled as its own
+#: module, alternated, medians of 25, time relative to the scalar walk's: 3, 4 and 5 groups
+#: 0.738, 0.735 and 0.736 on one thread, 0.701, 0.784 and 0.807 on two; 2 groups were
+#: 0.88-0.93 in earlier, single-buffered runs).
 W = 8
 GROUPS = 3
 LANES = W * GROUPS
