@@ -47,10 +47,10 @@ from numba import prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from ._walk_kernels import (_FV1, _FV2, _FVA, _U4, _U8, N_KDOP, ST_CAP, ST_HIT, ST_MISS,
-                            _end_unwalked, _end_walked, _entry_face, _eye_frame, _inside_exit,
-                            _kdop_culls, _kdop_offsets, _pick, _ray_cull_mask, _ray_frame,
-                            _ray_origin, _ray_start, _trace_chunk, _walk, _world_eye)
+from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
+                            ST_MISS, _end_unwalked, _end_walked, _eye_frame, _kdop_miss,
+                            _kdop_offsets, _pick, _pierced, _proj_at, _ray_cull_mask,
+                            _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye)
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
 #: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
@@ -414,11 +414,17 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
     searched = 0
     culled = 0
     tied = 0
+    use_pre = PT.shape[0] > 0
+    pw = PG[0]
+    ptile = PG[1]
+    pnt = PG[2]
+    use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
     use_tm = TM.shape[0] > 0  # early exit (as _trace_chunk)
     use_kd = KD.shape[0] == 2 * N_KDOP  # k-DOP cull (offsets once for a shared origin)
     eye = _eye_frame(origins)  # compile-time: one origin, the points translated to it
     shared = eye or origins.shape[0] == 1
+    shared_start = start.shape[0] == 1
     AB = np.empty(2 * N_KDOP)
     if use_kd and shared:
         ex, ey, ez = _world_eye(origins)
@@ -467,8 +473,20 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     okx = _pick(kx, ox, oy, oz)
                     oky = _pick(ky, ox, oy, oz)
                     okz = _pick(kz, ox, oy, oz)
-                    t0, ef, npre = _ray_start(i, start, start_face, PT, PG, PX)
-                    if _kdop_culls(i, dirs, ox, oy, oz, KD, AB, shared, ef < 0 or npre > 0):
+                    t0 = np.int64(start[0] if shared_start else start[i])
+                    ef = np.int64(start_face[i])
+                    npre = 0
+                    if use_pre:
+                        tl = PX[i] if use_px else ((i // pw) // ptile) * pnt + (i % pw) // ptile
+                        if PT[tl, 2] > 0:
+                            t0 = PT[tl, 0]
+                            ef = PT[tl, 1]
+                            npre = PT[tl, 2]
+                    at_origin = ef < 0 or npre > 0
+                    if use_kd and at_origin and not shared:
+                        _kdop_offsets(ox, oy, oz, KD, AB)
+                    if use_kd and at_origin and _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2],
+                                                           AB):
                         culled += 1  # the half-line misses the constrained faces' k-DOP
                         _end_unwalked(i, ST_MISS, 0, t0, out_t, out_face, out_steps,
                                       out_status, out_tet, out_lface, out_bary, out_vid)
@@ -478,9 +496,15 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                     rb = np.uint64(t0) * _U8
                     ok = False
                     if ef >= 0:  # entered through ef: its three signs must all be -1
-                        entered, a, Xa, Ya, b, Xb, Yb, c, Xc, Yc = _entry_face(
-                            R, P, rb, ef, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        if entered:
+                        a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
+                        b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
+                        c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
+                        Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        if (_side(a, Xa, Ya, b, Xb, Yb, False) < 0
+                                and _side(b, Xb, Yb, c, Xc, Yc, False) < 0
+                                and _side(c, Xc, Yc, a, Xa, Ya, False) < 0):
                             ok = True  # the carried face (a, c, b), as _trace_chunk
                             _put_face(S, F, cs, cf, lane, a, Xa, Ya, c, Xc, Yc, b, Xb, Yb)
                             S[_S_CODE + cs, lane] = 4 * t0 + ef
@@ -488,16 +512,22 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                             S[_S_UF + cs, lane] = ef
                             steps = 0
                     else:  # starts inside the eye's tet: its exit face
-                        (f, j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3,
-                         Y3) = _inside_exit(R, P, rb, ukx, uky, ukz, okx, oky, okz, sx, sy,
-                                            False)
-                        if (f >= 0 and use_tm
+                        j0 = np.uint64(R[rb])
+                        j1 = np.uint64(R[rb + _U1])
+                        j2 = np.uint64(R[rb + _U2])
+                        j3 = np.uint64(R[rb + _U3])
+                        X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
+                        f, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, False)
+                        if (f >= 0 and en >= 0 and use_tm
                                 and TM[j0] & TM[j1] & TM[j2] & TM[j3] & rmask):
                             # the whole start tet is beyond the box, moving away
                             _end_unwalked(i, ST_MISS, 1, t0, out_t, out_face, out_steps,
                                           out_status, out_tet, out_lface, out_bary, out_vid)
                             continue
-                        if f >= 0:
+                        if f >= 0 and en >= 0:
                             ok = True
                             q0 = _FVA[f, 0]
                             q1 = _FVA[f, 1]

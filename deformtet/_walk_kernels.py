@@ -707,73 +707,6 @@ def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status,
 
 
 @nb.njit(inline="always", **_JIT)
-def _ray_start(i, start, start_face, PT, PG, PX):
-    """Ray i's start: (tet, local face it enters that tet through or -1, tets visited before
-    it).  Its image tile's prefix (``_tile_prefixes``; the tile given by PX, or from ray i's
-    row-major pixel and PG) when there is one, else start (one tet for every ray, or one per
-    ray) and start_face."""
-    t0 = np.int64(start[0] if start.shape[0] == 1 else start[i])
-    ef = np.int64(start_face[i])
-    npre = np.int64(0)
-    if PT.shape[0] > 0:
-        if PX.shape[0] > 0:
-            tl = PX[i]
-        else:
-            tl = ((i // PG[0]) // PG[1]) * PG[2] + (i % PG[0]) // PG[1]
-        if PT[tl, 2] > 0:
-            t0 = PT[tl, 0]
-            ef = PT[tl, 1]
-            npre = PT[tl, 2]
-    return t0, ef, npre
-
-
-@nb.njit(inline="always", **_JIT)
-def _kdop_culls(i, dirs, ox, oy, oz, KD, AB, shared, at_origin):
-    """Whether ray i's half-line misses the k-DOP KD (an empty KD: no cull), for a ray that
-    starts at its origin (at_origin; a ray starting on a face lies inside the k-DOP).  AB holds
-    the k-DOP's offsets from a shared origin, or is computed here for the ray's own."""
-    if KD.shape[0] != 2 * N_KDOP or not at_origin:
-        return False
-    if not shared:
-        _kdop_offsets(ox, oy, oz, KD, AB)
-    return _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2], AB)
-
-
-@nb.njit(inline="always", **_JIT)
-def _entry_face(R, P, rb, ef, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32):
-    """Whether the ray enters the tet at record offset rb through its local face ef: the face's
-    three edge signs, in the tet's outward order, are all -1 (``_pierced``).  Returns (entered,
-    a, Xa, Ya, b, Xb, Yb, c, Xc, Yc): the face's vertices (outward order) and projections."""
-    a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
-    b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
-    c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
-    Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    entered = (_side(a, Xa, Ya, b, Xb, Yb, exact32) < 0
-               and _side(b, Xb, Yb, c, Xc, Yc, exact32) < 0
-               and _side(c, Xc, Yc, a, Xa, Ya, exact32) < 0)
-    return entered, a, Xa, Ya, b, Xb, Yb, c, Xc, Yc
-
-
-@nb.njit(inline="always", **_JIT)
-def _inside_exit(R, P, rb, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32):
-    """The exit face of a ray starting inside the tet at record offset rb: its pierced exit
-    face when an entry face (behind the origin) is pierced too, else -1.  Returns (face, j0,
-    X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3): the tet's vertices and projections."""
-    j0 = np.uint64(R[rb])
-    j1 = np.uint64(R[rb + _U1])
-    j2 = np.uint64(R[rb + _U2])
-    j3 = np.uint64(R[rb + _U3])
-    X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
-    ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
-    return (ex if ex >= 0 and en >= 0 else -1), j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3
-
-
-@nb.njit(inline="always", **_JIT)
 def _end_walked(i, status, tri, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P, ukz, okz,
                 sz, t_max, out_t, out_face, out_steps, out_status, out_tet, out_lface, out_bary,
                 out_vid):
@@ -823,6 +756,11 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     searched = 0
     culled = 0
     use_kd = KD.shape[0] == 2 * N_KDOP
+    use_pre = PT.shape[0] > 0
+    pw = PG[0]  # tile prefixes: image width, tile side, tiles per row
+    ptile = PG[1]
+    pnt = PG[2]
+    use_px = PX.shape[0] > 0
     use_cv = CV.shape[0] > 0
     use_tm = TM.shape[0] > 0  # early exit (an empty TM: every ray walks to its end)
     shared_start = start.shape[0] == 1  # one start tet for every ray (a pinhole camera's)
@@ -851,11 +789,24 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         ukx = np.uint64(kx)
         uky = np.uint64(ky)
         ukz = np.uint64(kz)
-        t0, ef, npre = _ray_start(i, start, start_face, PT, PG, PX)
+        t0 = np.int64(start[0] if shared_start else start[i])
+        ef = np.int64(start_face[i])
+        npre = 0
+        if use_pre:  # the ray's tile (given, or from its row-major pixel) and its prefix
+            if use_px:
+                tl = PX[i]
+            else:
+                tl = ((i // pw) // ptile) * pnt + (i % pw) // ptile
+            if PT[tl, 2] > 0:
+                t0 = PT[tl, 0]
+                ef = PT[tl, 1]
+                npre = PT[tl, 2]
         # a ray starting on a face (ef >= 0, not a tile-prefix start) starts on the surface,
         # inside the k-DOP
         at_origin = ef < 0 or npre > 0
-        if _kdop_culls(i, dirs, ox, oy, oz, KD, AB, shared, at_origin):
+        if use_kd and at_origin and not shared:
+            _kdop_offsets(ox, oy, oz, KD, AB)
+        if use_kd and at_origin and _kdop_miss(dirs[i, 0], dirs[i, 1], dirs[i, 2], AB):
             culled += 1
             _end_unwalked(i, ST_MISS, 0, t0, out_t, out_face, out_steps, out_status, out_tet,
                           out_lface, out_bary, out_vid)
@@ -869,13 +820,29 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
         for attempt in range(2):
             rb = np.uint64(t0) * _U8
             if ef >= 0:
-                # t0 entered through ef (its three signs); the walk's step into t0 then finds
-                # the exit
-                entered, a, Xa, Ya, b, Xb, Yb, c, Xc, Yc = _entry_face(
-                    R, P, rb, ef, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                # t0 is entered through ef when the face's three edge signs, in t0's outward
+                # order, are all -1 (``_pierced``); the walk's step into t0 then finds the exit
+                a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
+                b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
+                c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
+                Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                entered = (_side(a, Xa, Ya, b, Xb, Yb, exact32) < 0
+                           and _side(b, Xb, Yb, c, Xc, Yc, exact32) < 0
+                           and _side(c, Xc, Yc, a, Xa, Ya, exact32) < 0)
             else:
-                (f, j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3,
-                 Y3) = _inside_exit(R, P, rb, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                j0 = np.uint64(R[rb])
+                j1 = np.uint64(R[rb + _U1])
+                j2 = np.uint64(R[rb + _U2])
+                j3 = np.uint64(R[rb + _U3])
+                X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                ex, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
+                if ex >= 0 and en >= 0:
+                    f = ex
             t = t0
             if entered or f >= 0 or npre == 0:
                 break
