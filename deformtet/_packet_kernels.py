@@ -465,6 +465,9 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         out_steps[i] = 0
                         out_status[i] = ST_MISS
                         continue
+                    # the set-up below repeats _trace_chunk's (start, k-DOP, entry face, exit
+                    # from the start tet): the same steps as shared inlined helpers made both
+                    # kernels about 7% slower (alternated bench runs), so each keeps its copy
                     kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
                     ukx = np.uint64(kx)
                     uky = np.uint64(ky)
