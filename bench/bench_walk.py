@@ -13,8 +13,11 @@ camera coverage cull and the tile prefixes; "render() f32": the coverage cull; t
 computation included; as in render(), the rays the coverage cull keeps take no early exit)
 and Embree's trace of the same rays in the same order, with 1 thread and with all threads.
 Every ray gets one start tet, as render() passes, so the float64 rows take the packet walk;
-"walk f64 scalar" and "render() f64 scalar" trace the same rays by the scalar walk. Reported per configuration: tets visited per ray (all rays, and rays that
-hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
+"walk f64 scalar" and "render() f64 scalar" trace the same rays by the scalar walk. "f64 no
+culls" walks every ray to its end (no k-DOP ray cull, no early exit beyond the constrained
+faces' box), as the seed paper's walk does: the cost of the step itself, with no per-ray cull
+test in the time (and its scalar twin). Reported per configuration: tets visited per ray (all
+rays, and rays that hit), ns per tet step per core (median trace time x threads / tet steps; also from the fastest
 repeat, the figure least disturbed by other processes on a shared machine), rays per second and
 the walk / Embree trace-time ratio (medians). Every configuration runs once per repeat, in
 turn, so a disturbance of a shared machine hits all of them alike. Tets per ray are also
@@ -178,6 +181,11 @@ def main(argv=None):
         configs = [("float64", "walk f64", lambda: walk("float64")),
                    ("float64s", "walk f64 scalar", lambda: walk("float64", packets=False)),
                    ("float32", "walk f32", lambda: walk("float32")),
+                   # every ray walked to its end (no k-DOP cull, no early exit), as the seed
+                   # paper's walk: the step's own cost, with no per-ray cull test in the time
+                   ("nocull64", "f64 no culls", lambda: walk("float64", cull=False)),
+                   ("nocull64s", "f64 no culls scalar",
+                    lambda: walk("float64", cull=False, packets=False)),
                    ("prefix", "walk f64 + prefixes", walk_prefix),
                    ("render64", "render() f64", lambda: walk_prefix(cover=True)),
                    ("render64s", "render() f64 scalar",
@@ -224,13 +232,15 @@ def main(argv=None):
     same_pf = (np.array_equal(rpf["face"], r64["face"]) and np.array_equal(rpf["t"], r64["t"])
                and np.array_equal(rpf["steps"], r64["steps"]))
     print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
-    for kp, ks in (("float64", "float64s"), ("render64", "render64s")):
+    for kp, ks in (("float64", "float64s"), ("nocull64", "nocull64s"),
+                   ("render64", "render64s")):
         rp, rs = results[(last, kp)][1], results[(last, ks)][1]
         walked = rs["steps"] > 0
         same_pk = (all(np.array_equal(rp[k], rs[k]) for k in ("t", "face", "steps", "status"))
                    and all(np.array_equal(rp[k][walked], rs[k][walked])
                            for k in ("tet", "lface", "bary", "vid")))
-        print(f"{'render() f64' if kp == 'render64' else 'walk f64'}: the packet walk's outputs "
+        label = {"float64": "walk f64", "nocull64": "f64 no culls"}.get(kp, "render() f64")
+        print(f"{label}: the packet walk's outputs "
               f"equal the scalar walk's, bit for bit: {same_pk}; packet steps redone by the "
               f"scalar step for a tie: {rp['packet_ties']}")
     for key, prec in (("render64", "float64"), ("render32", "float32")):
@@ -248,7 +258,7 @@ def main(argv=None):
               f"{int((~walked).sum())} rays not walked, {int((rw['steps'][~walked]).sum())} "
               f"steps saved ({rw['steps'][~walked].sum() / rw['steps'].sum() * 100:.1f}%)")
     st = r64["status"]
-    full = walk("float64", cull=False)  # every miss walked to the domain boundary
+    full = results[(last, "nocull64")][1]  # every miss walked to the domain boundary
     same = np.array_equal(full["face"], r64["face"]) and np.array_equal(full["t"], r64["t"])
     print(f"\nwithout the k-DOP cull and the early exit beyond the surfaces' box (every ray "
           f"walked to its end, as in the seed paper): {full['steps'].mean():.1f} tets per ray "

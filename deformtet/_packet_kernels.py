@@ -48,9 +48,10 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
-                            ST_MISS, _end_unwalked, _end_walked, _eye_frame, _kdop_miss,
+                            ST_MISS, _end_unwalked, _eye_frame, _hit_values, _kdop_miss,
                             _kdop_offsets, _pick, _pierced, _proj_at, _ray_cull_mask,
-                            _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye)
+                            _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye,
+                            _write_ray)
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
 #: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
@@ -365,25 +366,6 @@ def _lane_face(S, F, cs, cf, lane):
             np.uint64(S[_S_I2 + cs, lane]), F[_F_X2 + cf, lane], F[_F_Y2 + cf, lane])
 
 
-@nb.njit(inline="always", **_JIT)
-def _finish_lane(R, P, S, F, cs, cf, lane, dirs, t_max, out_t, out_face, out_steps, out_status,
-                 out_tet, out_lface, out_bary, out_vid):
-    """Write the outputs of the ray in ``lane`` (its walk has ended), as ``_trace_chunk``
-    does; returns the triangle its walk reached (before the t_max test; -1 for none), for the
-    ignored-triangle check."""
-    i = S[_S_RAY, lane]
-    code = S[_S_CODE + cs, lane]
-    kz = np.uint64(S[_S_KZ, lane])
-    status = ST_CAP if code >= 0 else (ST_MISS if code == -1 else ST_HIT)
-    tri = -2 - code if code < -1 else -1
-    i0, X0, Y0, i1, X1, Y1, i2, X2, Y2 = _lane_face(S, F, cs, cf, lane)
-    _end_walked(i, status, tri, S[_S_STEPS + cs, lane] - S[_S_OFF, lane] + S[_S_NPRE, lane],
-                S[_S_UT + cs, lane], S[_S_UF + cs, lane], i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P,
-                kz, F[_F_OZ, lane], 1.0 / dirs[i, kz], t_max, out_t, out_face, out_steps,
-                out_status, out_tet, out_lface, out_bary, out_vid)
-    return tri
-
-
 @nb.njit(**_JIT)
 def _alone(ins, outs, i):
     """Ray i by the scalar walk alone (``_trace_chunk``): (start searches, k-DOP culls)."""
@@ -444,12 +426,34 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
             done &= done - 1
             while S[_S_CODE + cs, lane] < 0 or S[_S_STEPS + cs, lane] >= step_cap:
                 if S[_S_ALIVE, lane]:
-                    tri = _finish_lane(R, P, S, F, cs, cf, lane, dirs, t_max, out_t, out_face,
-                                       out_steps, out_status, out_tet, out_lface, out_bary,
-                                       out_vid)
+                    # the ray's outputs, as _trace_chunk writes them (written out here, not in
+                    # an inlined helper taking S and F: see _walk_kernels._write_ray)
+                    i = S[_S_RAY, lane]
+                    code = S[_S_CODE + cs, lane]
+                    status = ST_CAP if code >= 0 else (ST_MISS if code == -1 else ST_HIT)
+                    tri = -2 - code if code < -1 else -1
+                    i0 = np.uint64(S[_S_I0 + cs, lane])
+                    i1 = np.uint64(S[_S_I1 + cs, lane])
+                    i2 = np.uint64(S[_S_I2 + cs, lane])
+                    th = np.inf
+                    bp = bq = br = 0.0
+                    if status == ST_HIT:
+                        ukz = np.uint64(S[_S_KZ, lane])
+                        okz = F[_F_OZ, lane]
+                        sz = 1.0 / dirs[i, ukz]
+                        status, th, bp, bq, br = _hit_values(
+                            i0, F[_F_X0 + cf, lane], F[_F_Y0 + cf, lane],
+                            sz * (P[i0 * _U3 + ukz] - okz), i1, F[_F_X1 + cf, lane],
+                            F[_F_Y1 + cf, lane], sz * (P[i1 * _U3 + ukz] - okz), i2,
+                            F[_F_X2 + cf, lane], F[_F_Y2 + cf, lane],
+                            sz * (P[i2 * _U3 + ukz] - okz), t_max[i])
+                    _write_ray(i, th, tri if status == ST_HIT else -1,
+                               S[_S_STEPS + cs, lane] - S[_S_OFF, lane] + S[_S_NPRE, lane],
+                               status, S[_S_UT + cs, lane], S[_S_UF + cs, lane], bp, bq, br,
+                               np.int64(i0), np.int64(i1), np.int64(i2), out_t, out_face,
+                               out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
                     S[_S_ALIVE, lane] = 0
                     alive -= 1
-                    i = S[_S_RAY, lane]
                     if tri >= 0 and tri == ignore_tri[i]:
                         # its ignored triangle: the scalar walk passes through it
                         s_, c_ = _alone(ins, outs, i)

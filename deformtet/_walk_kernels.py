@@ -690,54 +690,49 @@ def _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps, 
     return status, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2
 
 
-@nb.njit(**_JIT)
-def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status, out_tet,
-                  out_lface, out_bary, out_vid):
-    """Outputs of ray i that ends without walking (culled, lost at its start, or starting
-    beyond the box): no hit face, zero barycentrics and vertex ids."""
-    out_t[i] = np.inf
-    out_face[i] = -1
-    out_steps[i] = steps
-    out_status[i] = status
-    out_tet[i] = tet
-    out_lface[i] = -1
-    for q in range(3):
-        out_bary[i, q] = 0.0
-        out_vid[i, q] = 0
-
-
 @nb.njit(inline="always", **_JIT)
-def _end_walked(i, status, tri, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P, ukz, okz,
-                sz, t_max, out_t, out_face, out_steps, out_status, out_tet, out_lface, out_bary,
-                out_vid):
-    """Outputs of ray i, whose walk ended with ``status`` after ``steps`` tets, the last of them
-    ut, left through its local face uf, the face (i0, i1, i2) with its projected coordinates:
-    for a hit its distance and barycentrics from the face's edge values (a hit beyond t_max[i]
-    becomes a miss)."""
-    th = np.inf
-    bp = bq = br = 0.0
-    if status == ST_HIT:
-        th, bp, bq, br = _hit(i0, X0, Y0, sz * (P[i0 * _U3 + ukz] - okz),
-                              i1, X1, Y1, sz * (P[i1 * _U3 + ukz] - okz),
-                              i2, X2, Y2, sz * (P[i2 * _U3 + ukz] - okz))
-        if th < 0.0:
-            th = 0.0  # the origin lies on the surface (within rounding)
-        if th > t_max[i]:
-            status = ST_MISS
-            tri = -1
-            th = np.inf
+def _write_ray(i, th, tri, steps, status, tet, lface, bp, bq, br, v0, v1, v2, out_t, out_face,
+               out_steps, out_status, out_tet, out_lface, out_bary, out_vid):
+    """Store ray i's outputs.  Straight-line on purpose: numba's inlining binds each array
+    argument to a new variable (a reference-count increment, and a decrement after its last
+    use), and its pruning pass removes such pairs only within one basic block.  The helper
+    this replaced branched (on a hit) before its stores, and the packet kernel's retirement of
+    a ray then called numba's runtime after each store (about 20 calls a ray)."""
     out_t[i] = th
     out_face[i] = tri
     out_steps[i] = steps
     out_status[i] = status
-    out_tet[i] = np.int64(ut)
-    out_lface[i] = np.int64(uf)
+    out_tet[i] = tet
+    out_lface[i] = lface
     out_bary[i, 0] = bp
     out_bary[i, 1] = bq
     out_bary[i, 2] = br
-    out_vid[i, 0] = np.int64(i0)
-    out_vid[i, 1] = np.int64(i1)
-    out_vid[i, 2] = np.int64(i2)
+    out_vid[i, 0] = v0
+    out_vid[i, 1] = v1
+    out_vid[i, 2] = v2
+
+
+@nb.njit(inline="always", **_JIT)
+def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status, out_tet,
+                  out_lface, out_bary, out_vid):
+    """Outputs of ray i that ends without walking (culled, lost at its start, or starting
+    beyond the box): no hit face, zero barycentrics and vertex ids."""
+    _write_ray(i, np.inf, -1, steps, status, tet, -1, 0.0, 0.0, 0.0, 0, 0, 0, out_t, out_face,
+               out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
+
+
+@nb.njit(inline="always", **_JIT)
+def _hit_values(i0, X0, Y0, z0, i1, X1, Y1, z1, i2, X2, Y2, z2, t_max_i):
+    """(status, t, barycentrics) of a walk that reached a constrained face (i0, i1, i2), from
+    its projected coordinates and its vertices' depths along the ray (z = s_z (p_kz - o_kz)):
+    its distance and barycentrics from the face's edge values, a miss beyond t_max_i.  No
+    array arguments (see ``_write_ray``)."""
+    th, bp, bq, br = _hit(i0, X0, Y0, z0, i1, X1, Y1, z1, i2, X2, Y2, z2)
+    if th < 0.0:
+        th = 0.0  # the origin lies on the surface (within rounding)
+    if th > t_max_i:
+        return ST_MISS, np.inf, 0.0, 0.0, 0.0
+    return ST_HIT, th, bp, bq, br
 
 
 @nb.njit(**_JIT)
@@ -913,9 +908,18 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
              Y2) = _walk(R, NB, P, exact32, okx, oky, okz, ukx, uky, ukz, sx, sy, code, steps,
                          ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, np.int64(ignore_tri[i]),
                          max(1, step_cap - npre), False, TM, np.uint32(0))
-        _end_walked(i, status, tri, steps + npre, ut, uf, i0, X0, Y0, i1, X1, Y1, i2, X2, Y2, P,
-                    ukz, okz, sz, t_max, out_t, out_face, out_steps, out_status, out_tet,
-                    out_lface, out_bary, out_vid)
+        th = np.inf
+        bp = bq = br = 0.0
+        if status == ST_HIT:
+            status, th, bp, bq, br = _hit_values(
+                i0, X0, Y0, sz * (P[i0 * _U3 + ukz] - okz), i1, X1, Y1,
+                sz * (P[i1 * _U3 + ukz] - okz), i2, X2, Y2, sz * (P[i2 * _U3 + ukz] - okz),
+                t_max[i])
+            if status != ST_HIT:
+                tri = -1
+        _write_ray(i, th, tri, steps + npre, status, np.int64(ut), np.int64(uf), bp, bq, br,
+                   np.int64(i0), np.int64(i1), np.int64(i2), out_t, out_face, out_steps,
+                   out_status, out_tet, out_lface, out_bary, out_vid)
     return searched, culled
 
 
