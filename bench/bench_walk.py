@@ -13,7 +13,9 @@ camera coverage cull and the tile prefixes; "render() f32": the coverage cull; t
 computation included; as in render(), the rays the coverage cull keeps take no early exit)
 and Embree's trace of the same rays in the same order, with 1 thread and with all threads.
 Every ray gets one start tet, as render() passes, so the float64 rows take the packet walk;
-"walk f64 scalar" and "render() f64 scalar" trace the same rays by the scalar walk. "f64 no
+"walk f64 scalar" and "render() f64 scalar" trace the same rays by the scalar walk. The
+"walk" rows take the k-DOP ray cull and, as the library does for an eye outside the k-DOP, no
+early-exit masks; "walk f64 + masks" adds them (what an eye inside the k-DOP takes). "f64 no
 culls" walks every ray to its end (no k-DOP ray cull, no early exit beyond the constrained
 faces' box), as the seed paper's walk does: the cost of the step itself, with no per-ray cull
 test in the time (and its scalar twin). Reported per configuration: tets visited per ray (all
@@ -120,10 +122,15 @@ def main(argv=None):
         m, act = m if prefix_tiles else (m, None)
         return m, act, time.perf_counter() - t_c
 
+    def default_cull(prec):
+        """The early-exit masks the library takes for these rays with the k-DOP cull: none for
+        an eye outside the k-DOP (trace._kdop_replaces_masks)."""
+        return trace._default_cull(topo, pts[prec], n, hulls[prec], orig)
+
     def walk(prec, cull=None, cover=False, packets=None):
         cv, _, t_c = coverage(prec) if cover else (None, None, 0.0)
         if cull is None:  # with the coverage cull, no early exit (as render() traces)
-            cull = culls[prec] if cv is None else trace._no_cull(topo)
+            cull = default_cull(prec) if cv is None else trace._no_cull(topo)
         # one start tet for every ray, as render() passes for its camera rays
         r = trace._trace_prepared(topo, pts[prec], prec, orig, d, start[:1], tmax,
                                   trace.DEFAULT_STEP_CAP, cull=cull,
@@ -139,7 +146,7 @@ def main(argv=None):
 
     def walk_prefix(cover=False, packets=None):
         cv, act, t_c = coverage("float64", prefix_tiles=True) if cover else (None, None, 0.0)
-        cull = culls["float64"] if cv is None else trace._no_cull(topo)
+        cull = default_cull("float64") if cv is None else trace._no_cull(topo)
         t_p = time.perf_counter()
         pf = trace.tile_prefixes(topo, pts["float64"], cam.eye, start_l[0], d_px, corners,
                                  args.size, PREFIX_TILE, cull, tiles=tiles, active=act)
@@ -180,6 +187,9 @@ def main(argv=None):
         numba.set_num_threads(threads)
         configs = [("float64", "walk f64", lambda: walk("float64")),
                    ("float64s", "walk f64 scalar", lambda: walk("float64", packets=False)),
+                   # with the early-exit masks too (what an eye inside the k-DOP takes)
+                   ("masked64", "walk f64 + masks",
+                    lambda: walk("float64", cull=culls["float64"])),
                    ("float32", "walk f32", lambda: walk("float32")),
                    # every ray walked to its end (no k-DOP cull, no early exit), as the seed
                    # paper's walk: the step's own cost, with no per-ray cull test in the time

@@ -372,8 +372,10 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
         run, nor the early exit beyond the surfaces' box (the rays kept almost all hit; one that
         misses walks on to the domain boundary, its tets counted in ``steps``).  The margin
         exceeds every rounding of the walk, so the images, depths and faces are the same; False
-        walks every ray (for measurements and tests).  No ray is culled when a triangle reaches
-        the eye's plane.
+        walks every ray (for measurements and tests), with the k-DOP ray cull
+        (``counters["kdop_culled"]``), and with the early exit only when the eye lies inside
+        the k-DOP (see :func:`deformtet.trace.intersect`'s ``early_exit``).  No ray is culled
+        when a triangle reaches the eye's plane.
 
     Returns
     -------
@@ -440,9 +442,15 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
                 counters["coverage_culled"] = int(n - np.count_nonzero(cov))
             timings["coverage"] = time.perf_counter() - t0
         # the rays the coverage cull keeps almost all hit: the early exit beyond the surfaces'
-        # k-DOP would only cost them its test (3-5% of the trace); the shadow rays keep it
+        # k-DOP would only cost them its test (3-5% of the trace); without the coverage cull,
+        # the k-DOP ray cull replaces it when the eye is outside the k-DOP
+        # (trace._kdop_replaces_masks); the shadow rays keep it
+        hull = None
         if cov is None:
-            cull = walk_cull = _trace.cull_masks(topo, pts)
+            hull = _trace.kdop_bounds(topo, pts, used, camera.eye[None, :])
+            walk_cull = _trace._default_cull(topo, pts, n, hull, camera.eye[None, :])
+            if len(walk_cull):
+                cull = walk_cull
         else:
             walk_cull = _trace._no_cull(topo)
         prefix = None
@@ -464,7 +472,7 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
             pass_origin=not (clear and used == "float64"),
             cull=walk_cull,
             prefix=prefix, coverage=cov,
-            hull=None if cov is None else False)  # the coverage cull subsumes the k-DOP's
+            hull=hull if cov is None else False)  # the coverage cull subsumes the k-DOP's
         counters["float32_retried"] = retried
         counters["origin_on_surface"] = passed
         timings["primary"] = r["seconds"]

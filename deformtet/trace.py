@@ -373,6 +373,34 @@ def _auto_cull(topo, pts, n_rays):
     return cull_masks(topo, pts) if 16 * n_rays >= len(pts) else _no_cull(topo)
 
 
+def _kdop_replaces_masks(hull, origins) -> bool:
+    """Whether a trace with the k-DOP ray cull ``hull`` (``kdop_bounds``; empty: none) from
+    origins (m, 3) leaves the early-exit masks out: when every ray shares one origin outside the
+    k-DOP.  Such a ray either misses the k-DOP, and the cull decides it without a walk, or
+    walks through it; the masks then save only the steps from where it leaves the k-DOP to the
+    domain boundary, and the masked step costs more than that: camera rays of the benchmark's
+    view and of three animations (eyes outside the k-DOP), one thread, took 5-10 % longer by
+    the packet walk with the masks than without them, and 1-2 % longer by the scalar walk,
+    with the same results (docs/walk.md, "The k-DOP cull without the early exit").  An origin
+    inside the k-DOP keeps them: the cull then decides nothing, and the masks are the only
+    early exit.  (A test on the widened k-DOP in floating point: it only chooses an
+    optimisation.)"""
+    o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    if len(hull) != 2 * _k.N_KDOP or len(o) != 1:
+        return False
+    dots = _k._KDOP_DIRS @ o[0]
+    return bool(np.any(dots < hull[:_k.N_KDOP]) or np.any(dots > hull[_k.N_KDOP:]))
+
+
+def _default_cull(topo, pts, n_rays, hull, origins):
+    """The early-exit masks of a trace that asks for the default (cull=None), given its k-DOP
+    ``hull`` (``kdop_bounds``, or empty for none) and origins: none when the k-DOP cull
+    replaces them (``_kdop_replaces_masks``), else ``_auto_cull``."""
+    if _kdop_replaces_masks(hull, origins):
+        return _no_cull(topo)
+    return _auto_cull(topo, pts, n_rays)
+
+
 def cull_masks(topo, pts) -> np.ndarray:
     """(n_points,) uint32 early-exit masks per vertex for these points (layout order).
 
@@ -617,7 +645,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     elif hull is False:
         hull = _NO_KDOP
     if cull is None:
-        cull = _auto_cull(topo, pts, n)
+        cull = _default_cull(topo, pts, n, hull, origins)
     elif cull is False:
         cull = _no_cull(topo)
     if start_face is None:
@@ -739,7 +767,9 @@ def _trace_rays_full(topo, pts64, pts, precision, fallback, origins, dirs, start
     if prefix is not None and precision != "float64":
         raise ValueError("tile-prefix starts are certified for the float64 walk only")
     if cull is None:
-        cull = _auto_cull(topo, pts, len(dirs))
+        if hull is None:
+            hull = kdop_bounds(topo, pts, precision, origins)
+        cull = _default_cull(topo, pts, len(dirs), _NO_KDOP if hull is False else hull, origins)
     r = _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
                         start_face=start_face, ignore_tri=ignore_tri, seq=seq, cull=cull,
                         hull=hull, prefix=prefix, coverage=coverage)
@@ -945,8 +975,11 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
         measurements and tests; the results are the same).
     early_exit : bool, default True
         Also stop a walk once it is beyond a plane of the constrained faces' k-DOP and moving
-        away (:func:`cull_masks`).  False, which also turns ``kdop`` off, walks every ray to its end
-        (the seed paper's count of tets per ray); the results are the same.
+        away (:func:`cull_masks`).  Left out when ``kdop`` is on and every ray shares one origin
+        outside the k-DOP: the k-DOP cull then decides the rays that never reach it, and the
+        early exit would save less than its test costs (measured in docs/walk.md).  False,
+        which also turns ``kdop`` off, walks every ray to its end (the seed paper's count of
+        tets per ray); the results are the same.
 
     Returns
     -------
@@ -958,6 +991,8 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
     precision = _check_precision(precision)
     fallback = _check_fallback(fallback)
     o, d = _broadcast_rays(origins, directions)
+    if len(_as_points(origins, "origins")) == 1:
+        o = o[:1]  # one origin, shared by every ray (as render() passes a camera's)
     topo = _topology(mesh)
     pts64, pts, used, reason = _frame_points(topo, mesh, precision, fallback)
     start, _ = _start_tets(topo, pts64, o, start_tet)

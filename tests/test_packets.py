@@ -26,14 +26,16 @@ def _trace_both(topo, pts, eye, d, *, t_max=None, ignore_tri=None, start_face=No
                 step_cap=trace.DEFAULT_STEP_CAP, prefix=None, coverage=None, start=None,
                 cull=False):
     """The same rays traced by the packet walk and by the scalar walk: (packets, scalar).
-    cull: False walks every ray to its end; None takes the early-exit masks and the k-DOP."""
+    cull: False walks every ray to its end; None takes the early-exit masks and the k-DOP
+    (both, explicitly: by default an eye outside the k-DOP takes no masks)."""
     n = len(d)
     if start is None:
         start, _ = trace._start_tets(topo, pts, eye[None, :])
     t_max = np.full(n, np.inf) if t_max is None else t_max
     runs = [trace._trace_prepared(topo, pts, "float64", eye[None, :].copy(), d, start[:1], t_max,
                                   step_cap, start_face=start_face, ignore_tri=ignore_tri,
-                                  cull=cull, hull=None if cull is None else False,
+                                  cull=trace.cull_masks(topo, pts) if cull is None else cull,
+                                  hull=None if cull is None else False,
                                   prefix=prefix, coverage=coverage, packets=p)
             for p in (None, False)]
     assert runs[0]["packet_ties"] >= 0, "the packet walk did not run"

@@ -7,7 +7,7 @@ from deformtet.camera import Camera
 from deformtet.colormap import DEFAULT_COST_VMAX, cost_to_rgb
 from deformtet.render import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
 from deformtet.predicates import orient3d_exact
-from deformtet.trace import locate
+from deformtet.trace import intersect, locate
 
 
 def unit(v):
@@ -396,14 +396,20 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     _same_render_culled(got, f32)
     assert got.counters["coverage_culled"] > 0
     # the edge moved 2 d_t farther: the float32 walk misses there too, but the cull (its
-    # margin) keeps those rays, which then walk on to the domain boundary (no early exit)
+    # margin) keeps those rays, which then walk on to the domain boundary (no early exit; nor
+    # does coverage=False take one, its eye being outside the k-DOP)
     mesh = TetMesh.from_tets(pts + [x_e - 5.0 + 2.0 * d_t * (5.0 - eye_z), 0.0, 0.0], tets,
                              labels)
     f32 = render(mesh, cam, shadows=False, precision="float32", coverage=False)
     got = render(mesh, cam, shadows=False, precision="float32")
     _same_render_culled(got, f32)
-    kept_miss = (got.steps > 0) & (got.face < 0)
-    assert kept_miss.sum() >= 10 and (got.steps[kept_miss] > f32.steps[kept_miss]).any()
+    kept_miss = ((got.steps > 0) & (got.face < 0)).ravel()
+    assert kept_miss.sum() >= 10
+    np.testing.assert_array_equal(got.steps.ravel()[kept_miss], f32.steps.ravel()[kept_miss])
+    # the early exit (with no k-DOP cull, intersect takes it) would have stopped them sooner
+    early = intersect(mesh, cam.eye, cam.rays()[1], precision="float32", fallback=False,
+                      kdop=False)
+    assert (got.steps.ravel()[kept_miss] > early.steps[kept_miss]).any()
 
 
 def test_coverage_modes_follow_the_eye_component(scene):

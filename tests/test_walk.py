@@ -402,17 +402,19 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, preci
     start, _ = tr._start_tets(topo, topo.points(sphere_scene, "float64"), eye[None, :])
     start = np.full(n, start[0], np.int64)
     tmax = np.full(n, np.inf)
+    # the same early-exit masks for all (by default one origin outside the k-DOP takes none)
+    cull = tr.cull_masks(topo, pts)
     ref = tr._trace_prepared(topo, pts, precision, np.repeat(eye[None, :], n, axis=0), d, start,
-                             tmax, tr.DEFAULT_STEP_CAP)
+                             tmax, tr.DEFAULT_STEP_CAP, cull=cull)
     perm = rng.permutation(n)
     assert n * tr.EYE_FRAME_RAYS_PER_POINT >= len(pts)  # so float64 uses the eye's frame here
     got = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
-                             tr.DEFAULT_STEP_CAP, seq=perm)
+                             tr.DEFAULT_STEP_CAP, seq=perm, cull=cull)
     monkeypatch.setattr(tr, "EYE_FRAME_RAYS_PER_POINT", 0)  # one origin row, not translated
     row = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
-                             tr.DEFAULT_STEP_CAP, seq=perm)
+                             tr.DEFAULT_STEP_CAP, seq=perm, cull=cull)
     one = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start[:1], tmax,
-                             tr.DEFAULT_STEP_CAP, seq=perm)
+                             tr.DEFAULT_STEP_CAP, seq=perm, cull=cull)
     assert (ref["face"] >= 0).mean() > 0.3 and (ref["face"] < 0).mean() > 0.05
     for key in tr._RAY_KEYS:
         np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
@@ -742,3 +744,62 @@ def test_agrees_with_embree_on_elephant(elephant, precision):
     assert same.mean() / (fe >= 0).mean() > 0.999
     rel = np.abs(res.t[same] - te[same]) / te[same]
     assert rel.max() < (1e-9 if precision == "float64" else 1e-5)
+
+
+def _two_boxes_mesh():
+    """Constrained boxes [1, 3]^3 and [5, 7]^3 in a Kuhn grid of [0, 8]^3: their k-DOP holds
+    the gap between them."""
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
+    return TetMesh.from_tets(pts, tets, labels.astype(int))
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
+    """With the k-DOP ray cull on, rays from one origin outside the k-DOP take no early-exit
+    masks (``trace._kdop_replaces_masks``): their tets per ray are those of a trace given no
+    masks, not those of one given them.  From an origin inside the k-DOP (the gap between two
+    boxes), and for rays with their own origins, the masks stay.  The faces and depths are the
+    same every way; ``intersect`` with one origin follows the same rule."""
+    from deformtet import trace as tr
+
+    mesh = _two_boxes_mesh()
+    topo = tr._topology(mesh)
+    pts = topo.points(mesh, precision)
+    pts64 = topo.points(mesh, "float64")
+    masks = tr.cull_masks(topo, pts)
+    rng = np.random.default_rng(21)
+    d = unit(rng.normal(size=(3000, 3)))
+    tmax = np.full(len(d), np.inf)
+    for eye, inside in (((0.6, 7.3, 0.45), False), ((4.1, 3.9, 4.3), True)):
+        eye = np.array(eye)[None, :]
+        hull = tr.kdop_bounds(topo, pts, precision, eye)
+        assert tr._kdop_replaces_masks(hull, eye) is (not inside)
+        start, _ = tr._start_tets(topo, pts64, eye)
+        args = (topo, pts, precision, eye, d, start, tmax, tr.DEFAULT_STEP_CAP)
+        default = tr._trace_prepared(*args)
+        bare = tr._trace_prepared(*args, cull=tr._no_cull(topo))
+        masked = tr._trace_prepared(*args, cull=masks)
+        for r in (bare, masked):
+            np.testing.assert_array_equal(r["face"], default["face"])
+            np.testing.assert_array_equal(r["t"], default["t"])
+        # the masks end some walks earlier (else this test could not tell the two apart)
+        assert (masked["steps"] < bare["steps"]).sum() > 20
+        want = masked if inside else bare
+        np.testing.assert_array_equal(default["steps"], want["steps"])
+        got = intersect(mesh, eye[0], d, precision=precision, fallback=False)
+        np.testing.assert_array_equal(got.steps, want["steps"])
+        np.testing.assert_array_equal(got.face, default["face"])
+    # rays with their own origins (all outside the k-DOP) keep the masks
+    o = np.broadcast_to(np.array([0.6, 7.3, 0.45]), d.shape) + 0.01 * rng.random(d.shape)
+    o = np.ascontiguousarray(o)
+    start, _ = tr._start_tets(topo, pts64, o)
+    hull = tr.kdop_bounds(topo, pts, precision, o)
+    assert not tr._kdop_replaces_masks(hull, o)
+    args = (topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP)
+    default = tr._trace_prepared(*args)
+    masked = tr._trace_prepared(*args, cull=masks)
+    np.testing.assert_array_equal(default["steps"], masked["steps"])
+    # and with no k-DOP there is nothing to replace them: an empty hull keeps the masks
+    assert not tr._kdop_replaces_masks(np.empty(0), eye)
