@@ -12,8 +12,8 @@ computation included in the time), render()'s whole primary-ray path ("render() 
 camera coverage cull and the tile prefixes; "render() f32": the coverage cull; their per-frame
 computation included; as in render(), the rays the coverage cull keeps take no early exit)
 and Embree's trace of the same rays in the same order, with 1 thread and with all threads.
-Every ray gets one start tet, as render() passes, so the float64 rows take the packet walk;
-"walk f64 scalar" and "render() f64 scalar" trace the same rays by the scalar walk. The
+Every ray gets one start tet, as render() passes, so the walk rows take the packet walk;
+the "scalar" rows trace the same rays by the scalar walk. The
 "walk" rows take the k-DOP ray cull and, as the library does for an eye outside the k-DOP, no
 early-exit masks; "walk f64 + masks" adds them (what an eye inside the k-DOP takes). "f64 no
 culls" walks every ray to its end (no k-DOP ray cull, no early exit beyond the constrained
@@ -164,7 +164,7 @@ def main(argv=None):
     for p in trace.PRECISIONS:
         walk(p)
         walk(p, cover=True)
-    walk("float64", packets=False)
+        walk(p, packets=False)
     walk_prefix()
     walk_prefix(cover=True)
     walk_prefix(cover=True, packets=False)
@@ -191,6 +191,7 @@ def main(argv=None):
                    ("masked64", "walk f64 + masks",
                     lambda: walk("float64", cull=culls["float64"])),
                    ("float32", "walk f32", lambda: walk("float32")),
+                   ("float32s", "walk f32 scalar", lambda: walk("float32", packets=False)),
                    # every ray walked to its end (no k-DOP cull, no early exit), as the seed
                    # paper's walk: the step's own cost, with no per-ray cull test in the time
                    ("nocull64", "f64 no culls", lambda: walk("float64", cull=False)),
@@ -200,7 +201,9 @@ def main(argv=None):
                    ("render64", "render() f64", lambda: walk_prefix(cover=True)),
                    ("render64s", "render() f64 scalar",
                     lambda: walk_prefix(cover=True, packets=False)),
-                   ("render32", "render() f32", lambda: walk("float32", cover=True))]
+                   ("render32", "render() f32", lambda: walk("float32", cover=True)),
+                   ("render32s", "render() f32 scalar",
+                    lambda: walk("float32", cover=True, packets=False))]
         if es is not None:
             for key, scene in (("embree robust", es), ("embree fast", es_fast)):
                 def run_e(scene=scene):
@@ -243,13 +246,14 @@ def main(argv=None):
                and np.array_equal(rpf["steps"], r64["steps"]))
     print(f"tile prefixes: same faces, depths and tets per ray as without: {same_pf}")
     for kp, ks in (("float64", "float64s"), ("nocull64", "nocull64s"),
-                   ("render64", "render64s")):
+                   ("render64", "render64s"), ("float32", "float32s"), ("render32", "render32s")):
         rp, rs = results[(last, kp)][1], results[(last, ks)][1]
         walked = rs["steps"] > 0
         same_pk = (all(np.array_equal(rp[k], rs[k]) for k in ("t", "face", "steps", "status"))
                    and all(np.array_equal(rp[k][walked], rs[k][walked])
                            for k in ("tet", "lface", "bary", "vid")))
-        label = {"float64": "walk f64", "nocull64": "f64 no culls"}.get(kp, "render() f64")
+        label = {"float64": "walk f64", "nocull64": "f64 no culls", "render64": "render() f64",
+                 "float32": "walk f32", "render32": "render() f32"}[kp]
         print(f"{label}: the packet walk's outputs "
               f"equal the scalar walk's, bit for bit: {same_pk}; packet steps redone by the "
               f"scalar step for a tie: {rp['packet_ties']}")

@@ -35,8 +35,10 @@ apex's is loaded per step.  Rays with their own origins (shadow rays, ``intersec
 the eye's frame the origin is zero and the points are already translated).  The k-DOP cull is
 tested when a lane takes its ray.
 
-It serves every float64 trace of at least ``trace.PACKET_MIN_RAYS`` rays: camera rays, shadow
-rays and ``intersect``.  float32 traces take ``_walk_kernels._trace_rays``.
+It serves every trace of at least ``trace.PACKET_MIN_RAYS`` rays: camera rays, shadow rays and
+``intersect``, in float64 and in float32.  With float32 points the step projects in float32
+arithmetic, as ``_walk_kernels._proj`` does for them (the origin and the shears rounded to
+float32, no fused operation), and its products are exact.
 """
 from __future__ import annotations
 
@@ -48,7 +50,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
-                            ST_MISS, _end_unwalked, _eye_frame, _hit_values, _kdop_miss,
+                            ST_MISS, _end_unwalked, _eye_frame, _hit_values, _is_f32, _kdop_miss,
                             _kdop_offsets, _pick, _pierced, _proj_at, _ray_cull_mask,
                             _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye,
                             _write_ray)
@@ -87,8 +89,10 @@ _i8 = ir.IntType(8)
 _i32 = ir.IntType(32)
 _i64 = ir.IntType(64)
 _dbl = ir.DoubleType()
+_flt = ir.FloatType()
 _VI = ir.VectorType(_i64, W)
 _VF = ir.VectorType(_dbl, W)
+_VF32 = ir.VectorType(_flt, W)
 
 
 def _splat(v, t):
@@ -99,9 +103,10 @@ class _Group:
     """IR helpers for lane group h of the state arrays (row r, lanes h*W .. h*W + W - 1); the
     step reads the dynamic rows of buffer ``cur`` and writes those of the other one."""
 
-    def __init__(self, builder, R, P, S, F, cur, h, TM=None, world=False):
+    def __init__(self, builder, R, P, S, F, cur, h, TM=None, world=False, f32=False):
         self.b = builder
         self.world = world  # per-ray origins (rows OX..OZ), not the eye's frame
+        self.f32 = f32  # float32 points: the float32 projection (``_proj`` with exact32)
         self.R, self.P, self.S, self.F = R, P, S, F
         self.TM = TM  # the early-exit masks per vertex (uint32), or None: no early exit
         self.h = h
@@ -146,7 +151,7 @@ class _Group:
         for lane in range(W):
             i = b.extract_element(idx, ir.Constant(_i32, lane))
             v = b.insert_element(v, b.load(b.gep(ptr, [i])), ir.Constant(_i32, lane))
-        if et == _dbl:
+        if et in (_dbl, _flt):
             return v
         return b.zext(v, _VI) if unsigned else b.sext(v, _VI)
 
@@ -186,15 +191,25 @@ def _step_values(g):
     XX, YX, ZX = rot(X0, X1, X2)
     XY, YY, ZY = rot(Y0, Y1, Y2)
     a3 = b.mul(ai, _splat(3, _VI))
-    px = g.gather(g.P, b.add(a3, g.s(_S_KX)), _dbl)
-    py = g.gather(g.P, b.add(a3, g.s(_S_KY)), _dbl)
-    pz = g.gather(g.P, b.add(a3, g.s(_S_KZ)), _dbl)
-    if g.world:  # _proj: relative to the ray's origin (in the eye's frame it is 0: no sub)
-        px = b.fsub(px, g.f(_F_OX))
-        py = b.fsub(py, g.f(_F_OY))
-        pz = b.fsub(pz, g.f(_F_OZ))
-    aX = g.fma(b.fneg(g.f(_F_SX)), pz, px)
-    aY = g.fma(b.fneg(g.f(_F_SY)), pz, py)
+    et = _flt if g.f32 else _dbl
+    px = g.gather(g.P, b.add(a3, g.s(_S_KX)), et)
+    py = g.gather(g.P, b.add(a3, g.s(_S_KY)), et)
+    pz = g.gather(g.P, b.add(a3, g.s(_S_KZ)), et)
+    if g.f32:
+        # _proj with exact32: in float32 arithmetic, the origin and the shears rounded to
+        # float32 (rows hold them in float64; the rounding here is numpy's float32 cast), no
+        # fused operation; X and Y are then exact in float64
+        r32 = lambda row: b.fptrunc(g.f(row), _VF32)  # noqa: E731
+        az = b.fsub(pz, r32(_F_OZ))
+        aX = b.fpext(b.fsub(b.fsub(px, r32(_F_OX)), b.fmul(r32(_F_SX), az)), _VF)
+        aY = b.fpext(b.fsub(b.fsub(py, r32(_F_OY)), b.fmul(r32(_F_SY), az)), _VF)
+    else:
+        if g.world:  # _proj: relative to the ray's origin (in the eye's frame it is 0: no sub)
+            px = b.fsub(px, g.f(_F_OX))
+            py = b.fsub(py, g.f(_F_OY))
+            pz = b.fsub(pz, g.f(_F_OZ))
+        aX = g.fma(b.fneg(g.f(_F_SX)), pz, px)
+        aY = g.fma(b.fneg(g.f(_F_SY)), pz, py)
     p1x, p2x = b.fmul(aX, XY), b.fmul(aY, XX)  # sigma(apex, v): sign of p1 - p2
     p1y, p2y = b.fmul(aX, YY), b.fmul(aY, YX)
     p1z, p2z = b.fmul(aX, ZY), b.fmul(aY, ZX)
@@ -265,11 +280,12 @@ def _step_commit(g, vals, cap):
 
 
 def _packet_types_ok(R, P, S, F, TM=None):
-    """The arrays the IR reads as they are laid out: int32 records, float64 points, int64 and
-    float64 states, all C-contiguous (and uint32 masks)."""
+    """The arrays the IR reads as they are laid out: int32 records, float64 or float32 points,
+    int64 and float64 states, all C-contiguous (and uint32 masks)."""
     arrs = (R, P, S, F) + (() if TM is None else (TM,))
-    want = (types.int32, types.float64, types.int64, types.float64, types.uint32)
-    return all(isinstance(a, types.Array) and a.layout == "C" and a.dtype == t
+    want = ((types.int32,), (types.float64, types.float32), (types.int64,), (types.float64,),
+            (types.uint32,))
+    return all(isinstance(a, types.Array) and a.layout == "C" and a.dtype in t
                for a, t in zip(arrs, want))
 
 
@@ -279,11 +295,12 @@ def _packet_codegen(masked, world):
         ptr = [context.make_array(t)(context, builder, a).data
                for t, a in zip(signature.args[:n], args[:n])]
         tm = ptr.pop(2) if masked else None
+        f32 = signature.args[1].dtype == types.float32  # the points' precision
         cur, cap = args[n], args[n + 1]
         tie = None
         done = ir.Constant(_i64, 0)
         for h in range(GROUPS):  # each group's step written as soon as it is computed
-            g = _Group(builder, *ptr, cur, h, TM=tm, world=world)
+            g = _Group(builder, *ptr, cur, h, TM=tm, world=world, f32=f32)
             t, vals = _step_values(g)
             tie = t if tie is None else builder.or_(tie, t)
             done = builder.or_(done, _step_commit(g, vals, cap))
@@ -295,9 +312,10 @@ def _packet_codegen(masked, world):
 def _step_intrinsic(masked, world):
     """One walk step of every lane of the states S (int64) and F (float64), (rows, LANES) C
     arrays, from the dynamic rows of buffer cur (0 or 1) into those of the other; R the flat
-    int32 records, P the flat float64 points (TM the early-exit masks per vertex, uint32, when
-    masked: the scalar walk's early exit, with the rows M0..M2 and RMASK; world: the rays'
-    origins in rows OX..OZ, else the eye's frame).  Returns the bits of the lanes that are
+    int32 records, P the flat float64 or float32 points (float32: the float32 projection; TM
+    the early-exit masks per vertex, uint32, when masked: the scalar walk's early exit, with
+    the rows M0..M2 and RMASK; world: the rays' origins in rows OX..OZ, else the eye's frame,
+    which float32 never takes).  Returns the bits of the lanes that are
     done, or ``_TIED`` when a live lane's sign was a tie (the written buffer is then to be
     discarded: the caller takes the scalar step from buffer cur)."""
     if masked:
@@ -388,6 +406,7 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
     because a lane tied)."""
     R = R2.ravel()
     P = pts2.ravel()
+    exact32 = _is_f32(pts2)  # compile-time: float32 points, the float32 projection (as _walk)
     ins = (R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore_tri, t_max, step_cap,
            TM, KD, PT, PG, PX, CV)
     outs = (out_t, out_face, out_steps, out_status, out_tet, out_lface, out_bary, out_vid)
@@ -506,12 +525,12 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         a = np.uint64(R[rb + np.uint64(_FVA[ef, 0])])
                         b = np.uint64(R[rb + np.uint64(_FVA[ef, 1])])
                         c = np.uint64(R[rb + np.uint64(_FVA[ef, 2])])
-                        Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        if (_side(a, Xa, Ya, b, Xb, Yb, False) < 0
-                                and _side(b, Xb, Yb, c, Xc, Yc, False) < 0
-                                and _side(c, Xc, Yc, a, Xa, Ya, False) < 0):
+                        Xa, Ya = _proj_at(P, a, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        Xb, Yb = _proj_at(P, b, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        Xc, Yc = _proj_at(P, c, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        if (_side(a, Xa, Ya, b, Xb, Yb, exact32) < 0
+                                and _side(b, Xb, Yb, c, Xc, Yc, exact32) < 0
+                                and _side(c, Xc, Yc, a, Xa, Ya, exact32) < 0):
                             ok = True  # the carried face (a, c, b), as _trace_chunk
                             _put_face(S, F, cs, cf, lane, a, Xa, Ya, c, Xc, Yc, b, Xb, Yb)
                             S[_S_CODE + cs, lane] = 4 * t0 + ef
@@ -523,11 +542,11 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         j1 = np.uint64(R[rb + _U1])
                         j2 = np.uint64(R[rb + _U2])
                         j3 = np.uint64(R[rb + _U3])
-                        X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, False)
-                        f, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, False)
+                        X0, Y0 = _proj_at(P, j0, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        X1, Y1 = _proj_at(P, j1, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        X2, Y2 = _proj_at(P, j2, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        X3, Y3 = _proj_at(P, j3, ukx, uky, ukz, okx, oky, okz, sx, sy, exact32)
+                        f, en = _pierced(j0, X0, Y0, j1, X1, Y1, j2, X2, Y2, j3, X3, Y3, exact32)
                         if (f >= 0 and en >= 0 and use_tm
                                 and TM[j0] & TM[j1] & TM[j2] & TM[j3] & rmask):
                             # the whole start tet is beyond the box, moving away
@@ -618,14 +637,14 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                 # compiled in only with masks, as in _trace_chunk
                 if use_tm:
                     (st, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-                     Y2) = _walk(R, NB, P, False, F[_F_OX, lane], F[_F_OY, lane],
+                     Y2) = _walk(R, NB, P, exact32, F[_F_OX, lane], F[_F_OY, lane],
                                  F[_F_OZ, lane], ukx, uky, ukz, F[_F_SX, lane],
                                  F[_F_SY, lane], code, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2,
                                  X2, Y2, np.int64(-1), steps + 1, True, TM,
                                  np.uint32(S[_S_RMASK, lane]))
                 else:
                     (st, tri, ut, uf, steps, i0, X0, Y0, i1, X1, Y1, i2, X2,
-                     Y2) = _walk(R, NB, P, False, F[_F_OX, lane], F[_F_OY, lane],
+                     Y2) = _walk(R, NB, P, exact32, F[_F_OX, lane], F[_F_OY, lane],
                                  F[_F_OZ, lane], ukx, uky, ukz, F[_F_SX, lane],
                                  F[_F_SY, lane], code, steps, ut, uf, i0, X0, Y0, i1, X1, Y1, i2,
                                  X2, Y2, np.int64(-1), steps + 1, False, TM, np.uint32(0))
@@ -651,9 +670,8 @@ def _trace_packets(R, NB, pts, exact32, origins, dirs, start, start_face, ignore
                    step_cap, seq, TM, KD, PT, PG, PX, CV, ch, out_t, out_face, out_steps,
                    out_status, out_tet, out_lface, out_bary, out_vid):
     """``_walk_kernels._trace_rays`` (the same arguments and outputs, bit for bit) by packets:
-    prange over chunks of ch rays.  Only for float64 points (``trace._trace_prepared``
-    checks).  Returns (start searches, k-DOP culls, packet steps taken by the scalar step
-    because a lane tied)."""
+    prange over chunks of ch rays, float64 or float32 points.  Returns (start searches, k-DOP
+    culls, packet steps taken by the scalar step because a lane tied)."""
     n = dirs.shape[0]
     nchunk = (n + ch - 1) // ch
     searched = np.zeros(nchunk, np.int64)

@@ -54,7 +54,7 @@ TILE_PREFIX_MAX = 4096
 #: float32 vertex.
 EYE_FRAME_RAYS_PER_POINT = 8
 
-#: Rays per float64 trace from which ``_trace_prepared`` takes the packet walk
+#: Rays per trace from which ``_trace_prepared`` takes the packet walk
 #: (``_packet_kernels._trace_packets``), and its least rays per parallel task: a task's last
 #: rays walk with idle lanes beside them, so a few rays gain nothing.  Measured (scratch, the
 #: benchmark's hit rays in tile order, one thread, medians of 61, packets / scalar): 64 rays
@@ -629,7 +629,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
     coverage: None, or (n,) uint8 per ray, 0 for a ray that hits nothing (``camera_coverage``,
     in the rays' order); such a ray's "tet", "lface", "bary" and "vid" entries are left
     unwritten (they are read for hits only).  packets: None to take the packet walk
-    (``_packet_kernels``) for a float64 trace of at least ``PACKET_MIN_RAYS`` rays (its outputs
+    (``_packet_kernels``) for a trace of at least ``PACKET_MIN_RAYS`` rays (its outputs
     are the scalar walk's, bit for bit), False for the scalar walk always (for comparisons)."""
     n = len(dirs)
     if len(start) not in (1, n):  # the kernel reads start[0] or start[i] unchecked
@@ -667,7 +667,7 @@ def _trace_prepared(topo, pts, precision, origins, dirs, start, t_max, step_cap,
         # one origin: trace in its frame (the same numbers, one subtraction less per vertex)
         origins = np.ascontiguousarray(origins[0], dtype=np.float64)
         pts = _k._translated(pts, origins)
-    use_packets = packets is not False and precision == "float64" and n >= PACKET_MIN_RAYS
+    use_packets = packets is not False and n >= PACKET_MIN_RAYS
     ch = _k._chunk_size(n, numba.get_num_threads())
     args = (topo.rec, topo.nbr, pts, precision == "float32", origins, dirs, start, start_face,
             ignore_tri, t_max, int(step_cap), seq, cull, hull, pt, pg, px,
