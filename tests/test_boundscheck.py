@@ -26,11 +26,15 @@ SCRIPT = textwrap.dedent("""
     for early_exit in (True, False):  # with the masks, and with none (an empty array)
         r = intersect(mesh, o, d, early_exit=early_exit)
         assert r.lost == 0 and (r.face >= 0).any()
+    eye = np.array([3.0, 3.2, 5.7])
+    for kdop in (True, False):  # one origin: the eye's frame; no k-DOP: with the masks
+        r = intersect(mesh, eye, d, kdop=kdop)
+        assert r.lost == 0 and (r.face >= 0).any()
     cam = Camera([3.0, 3.2, 5.7], [3.0, 3.0, 3.0], fov_deg=50, width=24, height=24)
     packets = trace._pk._trace_packets
     calls = []
     trace._pk._trace_packets = lambda *a: calls.append(1) or packets(*a)
-    for coverage in (True, False):  # no masks for the kept camera rays; masks for all
+    for coverage in (True, False):  # the kept camera rays; all, with the k-DOP cull
         img = render(mesh, cam, coverage=coverage)
         assert img.lost == 0 and (img.face >= 0).any() and img.counters["shadow_rays"] > 0
     assert calls  # the camera rays took the packet walk
