@@ -54,8 +54,10 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
     With ptile > 0 (tile a multiple of it), act (zeroed, one entry per ptile x ptile tile, row
     by row) gets 1 for the tiles holding a marked pixel.
 
-    One chunk of triangles per thread, each marking its own row-major image, then an OR of the
-    images, copied in out's order by bands of tile rows in parallel: the tile order's positions
+    One chunk of triangles per thread (every nth triangle, so that the chunks share the back
+    faces the mode test skips and the front faces it keeps alike: on the benchmark's frame
+    on two threads 1.38 against 1.52 ms for contiguous halves, scratch medians of 15), each
+    marking its own row-major image, then an OR of the images, copied in out's order by bands of tile rows in parallel: the tile order's positions
     and the ptile flags come from the loop counters (no index array to read, and no two threads
     write one byte of out or act; a gather through an index array cost a pass over it); nth:
     the number of chunks.
@@ -64,8 +66,7 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
     buf = np.zeros((nth, h * w), np.uint8)
     full = np.zeros(nth, np.int64)
     for c in prange(nth):
-        full[c] = _coverage_chunk(P, F, M, c * k // nth, (c + 1) * k // nth, eye, B, tx, ty, w,
-                                  h, rel, buf[c])
+        full[c] = _coverage_chunk(P, F, M, c, k, nth, eye, B, tx, ty, w, h, rel, buf[c])
     if full.sum() > 0:
         return 1  # out is meaningless: nothing to OR or copy
     img = buf[0]
@@ -107,9 +108,9 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
 
 
 @nb.njit(cache=True, error_model="numpy", nogil=True)
-def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
-    """``_coverage`` for the triangles F[f0:f1] (out zeroed), without threads.  Returns 1 when
-    one of them reaches the eye's plane.
+def _coverage_chunk(P, F, M, f0, f1, fs, eye, B, tx, ty, w, h, rel, out):
+    """``_coverage`` for the triangles F[f0:f1:fs] (out zeroed), without threads.  Returns 1
+    when one of them reaches the eye's plane.
 
     Why no ray the walk would send into a triangle is culled: the walk reports a hit on a
     triangle when the signs of its three edges, exact for the computed 2D projections of its
@@ -140,7 +141,7 @@ def _coverage_chunk(P, F, M, f0, f1, eye, B, tx, ty, w, h, rel, out):
     ex, ey, ez = eye[0], eye[1], eye[2]
     eye_max = max(abs(ex), abs(ey), abs(ez))
     use_m = M.shape[0] > 0
-    for f in range(f0, f1):
+    for f in range(f0, f1, fs):
         if use_m and M[f] == 2:
             continue  # no side of it is in the eye's component: the walk never reaches it
         if use_m and M[f] != 0:  # (before the projection: about half the triangles go here)
