@@ -5,16 +5,18 @@
 
 For every ``box_cell`` (how finely the domain box faces are pre-divided on TetGen's path,
 ``deformtet.build``) the scene's mesh is built (cached) at its rest pose, then frame 0 is
-rendered with shadows under five walk variants, each removing one more thing:
-- "all": the default (the camera coverage cull, the k-DOP ray cull, the early exit and
-  render's tile prefixes);
+rendered with shadows under five walk variants:
+- "all": the default (the camera coverage cull and render's tile prefixes for the camera rays,
+  the early exit for the shadow rays);
 - "no coverage": camera rays whose pixel no constrained triangle's projection covers are
-  walked too (``render(coverage=False)``);
+  walked too (``render(coverage=False)``), with the k-DOP ray cull, and with the early exit
+  only for an eye inside the k-DOP (``trace._kdop_replaces_masks``);
 - "no prefix": also without the tile prefixes (``render(tile_prefix=False)``);
 - "no k-DOP": also without the k-DOP ray cull (``trace.kdop_bounds``: rays missing the
-  constrained faces' 26-plane bound are misses before any walk);
-- "none": also without the early exit beyond the constrained faces' box
-  (``trace.cull_masks``): every miss walked to the domain boundary.
+  constrained faces' 26-plane bound are misses before any walk); the camera rays then take the
+  early exit beyond the constrained faces' box, whatever the eye;
+- "none": also without the early exit (``trace.cull_masks``), camera and shadow rays: every
+  miss walked to the domain boundary.
 All the variants are rendered in turn inside each repeat, so they share the machine's
 conditions. The table shows medians of the render, primary-trace (with the coverage cull's and
 the tile prefixes' computation) and shadow-trace times, tets per primary ray and shadow ray, the

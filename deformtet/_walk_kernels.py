@@ -725,13 +725,14 @@ def _end_unwalked(i, status, steps, tet, out_t, out_face, out_steps, out_status,
 def _hit_values(i0, X0, Y0, z0, i1, X1, Y1, z1, i2, X2, Y2, z2, t_max_i):
     """(status, t, barycentrics) of a walk that reached a constrained face (i0, i1, i2), from
     its projected coordinates and its vertices' depths along the ray (z = s_z (p_kz - o_kz)):
-    its distance and barycentrics from the face's edge values, a miss beyond t_max_i.  No
-    array arguments (see ``_write_ray``)."""
+    its distance and barycentrics from the face's edge values; beyond t_max_i a miss at
+    infinity (its barycentrics kept, as before this helper).  No array arguments (see
+    ``_write_ray``)."""
     th, bp, bq, br = _hit(i0, X0, Y0, z0, i1, X1, Y1, z1, i2, X2, Y2, z2)
     if th < 0.0:
         th = 0.0  # the origin lies on the surface (within rounding)
     if th > t_max_i:
-        return ST_MISS, np.inf, 0.0, 0.0, 0.0
+        return ST_MISS, np.inf, bp, bq, br
     return ST_HIT, th, bp, bq, br
 
 

@@ -349,8 +349,9 @@ def render(mesh, camera, *, light=None, shadows=True, precision="float64", accel
     step_cap : int, optional
         Tets per ray before a ray is stopped and counted (default ``trace.DEFAULT_STEP_CAP``).
         With the coverage cull, a camera ray it keeps that misses walks on to the domain
-        boundary (no early exit): with a small cap it may count as a step-cap hit where
-        ``coverage=False`` would not.
+        boundary (no early exit), and so does one with ``coverage=False`` when the eye lies
+        outside the constrained faces' k-DOP (the k-DOP cull then replaces the early exit):
+        with a small cap such a ray may count as a step-cap hit.
     cost_vmax : float
         Top of the cost colour scale.
     fallback : {True, False, "rays"}

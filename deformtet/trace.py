@@ -961,7 +961,10 @@ def intersect(mesh, origins, directions, *, precision="float64", t_max=None, ste
     t_max : float or (n,) float64, optional
         Hits farther than this are reported as misses.
     step_cap : int, optional
-        Maximum tets per ray (default ``DEFAULT_STEP_CAP``); hits of the cap are counted.
+        Maximum tets per ray (default ``DEFAULT_STEP_CAP``); hits of the cap are counted.  A
+        miss walks on to the domain boundary where the k-DOP cull replaces the early exit (see
+        ``early_exit``): with a small cap it may count as a cap hit (and in float32 be traced
+        again in float64, ``retried``).
     start_tet : int, optional
         Where the location walk starts (e.g. the previous frame's origin tet).
     fallback : {True, False, "rays"}

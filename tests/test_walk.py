@@ -803,3 +803,23 @@ def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
     np.testing.assert_array_equal(default["steps"], masked["steps"])
     # and with no k-DOP there is nothing to replace them: an empty hull keeps the masks
     assert not tr._kdop_replaces_masks(np.empty(0), eye)
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_t_max_cut_keeps_the_walk_end(precision):
+    """A hit beyond t_max is a miss at infinity (status 1, face -1) whose other outputs are
+    the uncut walk's end: its tet, local face, vertex ids and barycentrics on that face."""
+    from deformtet import trace as tr
+
+    topo, pts, o, d, start = _box_rays(precision, seed=12, n=4000)
+    args = (topo, pts, precision, o, d, start)
+    full = tr._trace_prepared(*args, np.full(len(d), np.inf), tr.DEFAULT_STEP_CAP)
+    hit = full["face"] >= 0
+    assert hit.sum() > 400
+    cut = tr._trace_prepared(*args, np.where(hit, 0.5 * full["t"], np.inf),
+                             tr.DEFAULT_STEP_CAP)
+    assert (cut["face"][hit] == -1).all() and np.isinf(cut["t"][hit]).all()
+    assert (cut["status"][hit] == tr._k.ST_MISS).all()
+    for key in ("steps", "tet", "lface", "bary", "vid"):
+        np.testing.assert_array_equal(cut[key][hit], full[key][hit], err_msg=key)
+    assert (full["bary"][hit] > 0).any(axis=1).all()
