@@ -5,6 +5,10 @@ Tetrahedralizations" (EGSR 2008), as a deforming-geometry animation pipeline.
 """
 __version__ = "0.1.0"
 
+from ._kernel_cache import check_kernel_cache as _check_kernel_cache  # noqa: E402
+
+_check_kernel_cache()  # numba's cache misses edits of a kernel's callees in other modules
+
 from .build import (BackendCrash, BackendError, default_domain, has_tetgen,  # noqa: E402
                     tetrahedralize)
 from .animate import animate, run_script  # noqa: E402
