@@ -793,3 +793,34 @@ def test_unconfirmed_prefix_start_falls_back_to_the_eye(scene):
     # each ray's line enters the eye's tet through exactly one face: one j confirms, three fall
     # back
     assert (confirmed[walked] == 1).all()
+
+
+def test_render_without_coverage_takes_the_early_exit_only_from_inside_the_kdop():
+    """render(coverage=False): for an eye outside the constrained faces' k-DOP the k-DOP cull
+    replaces the early exit, so every camera ray's tets are those of a trace with no masks;
+    for an eye inside it (the gap between two boxes) the rays take the masks.  The two kinds
+    of trace differ there (else this test could not tell), and the faces agree."""
+    from deformtet import trace as tr
+    from deformtet.study.extremes import kuhn_lattice
+
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
+    mesh = TetMesh.from_tets(pts, tets, labels.astype(int))
+    topo = tr._topology(mesh)
+    p64 = topo.points(mesh, "float64")
+    for eye, target, inside in (((0.6, 7.3, 7.45), (4.0, 4.0, 4.0), False),
+                                ((4.1, 3.9, 4.3), (7.9, 0.2, 4.0), True)):
+        cam = Camera(list(eye), list(target), fov_deg=70, width=48, height=40)
+        r = render(mesh, cam, shadows=False, coverage=False)
+        _, d = cam.rays()
+        e = np.array(eye)[None, :]
+        start, _ = tr._start_tets(topo, p64, e)
+        args = (topo, p64, "float64", e, np.ascontiguousarray(d), start, np.full(len(d), np.inf),
+                tr.DEFAULT_STEP_CAP)
+        bare = tr._trace_prepared(*args, cull=tr._no_cull(topo))
+        masked = tr._trace_prepared(*args, cull=tr.cull_masks(topo, p64))
+        assert (masked["steps"] < bare["steps"]).sum() > 20
+        want = masked if inside else bare
+        np.testing.assert_array_equal(r.steps.ravel(), want["steps"])
+        np.testing.assert_array_equal(r.face.ravel(), bare["face"])
