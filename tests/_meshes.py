@@ -70,3 +70,14 @@ def tetgen_scene(off_name="elephant.off", pad=0.75, switches="pq1.5Q", max_volum
     outside = np.bincount(attr[on_box].astype(np.int64)).argmax()
     labels = (attr != outside).astype(np.int64)
     return TetMesh.from_tets(nodes, elems, labels, stats={"backend": "tetgen"})
+
+
+def two_boxes_mesh():
+    """Constrained boxes [1, 3]^3 and [5, 7]^3 in a Kuhn lattice of [0, 8]^3: their k-DOP holds
+    the gap between them (rays through it leave the constrained faces' box by the early exit)."""
+    from deformtet.study.extremes import kuhn_lattice
+
+    pts, tets = kuhn_lattice(8)
+    cen = pts[tets].mean(axis=1)
+    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
+    return TetMesh.from_tets(pts, tets, labels.astype(int))

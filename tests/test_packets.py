@@ -11,6 +11,8 @@ from deformtet import TetMesh, render, trace
 from deformtet.camera import Camera
 from deformtet.study.extremes import kuhn_lattice
 
+from _meshes import two_boxes_mesh
+
 
 def _kuhn_box(n=6, lo=2, hi=4):
     pts, tets = kuhn_lattice(n)
@@ -117,10 +119,7 @@ def test_packet_walk_early_exits_and_ties_in_one_step(precision):
     inside the k-DOP and leave the surfaces' box, so they end by the early exit, while rays
     through lattice vertices tie; with dyadic directions as above, packet steps hold both (the
     scalar step must then take the early exit too)."""
-    pts, tets = kuhn_lattice(8)
-    cen = pts[tets].mean(axis=1)
-    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
-    mesh = TetMesh.from_tets(pts, tets, labels.astype(int))
+    mesh = two_boxes_mesh()
     topo = trace._topology(mesh)
     pts = topo.points(mesh, "float64")
     eye = np.array([3.75, 4.25, 7.5])

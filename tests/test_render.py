@@ -9,6 +9,8 @@ from deformtet.render import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, 
 from deformtet.predicates import orient3d_exact
 from deformtet.trace import intersect, locate
 
+from _meshes import two_boxes_mesh
+
 
 def unit(v):
     v = np.asarray(v, dtype=np.float64)
@@ -801,12 +803,8 @@ def test_render_without_coverage_takes_the_early_exit_only_from_inside_the_kdop(
     for an eye inside it (the gap between two boxes) the rays take the masks.  The two kinds
     of trace differ there (else this test could not tell), and the faces agree."""
     from deformtet import trace as tr
-    from deformtet.study.extremes import kuhn_lattice
 
-    pts, tets = kuhn_lattice(8)
-    cen = pts[tets].mean(axis=1)
-    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
-    mesh = TetMesh.from_tets(pts, tets, labels.astype(int))
+    mesh = two_boxes_mesh()
     topo = tr._topology(mesh)
     p64 = topo.points(mesh, "float64")
     for eye, target, inside in (((0.6, 7.3, 7.45), (4.0, 4.0, 4.0), False),

@@ -11,6 +11,8 @@ from deformtet.predicates import orient3d_exact
 from deformtet.study.extremes import kuhn_lattice
 from deformtet.trace import TetWalk, intersect, locate
 
+from _meshes import two_boxes_mesh
+
 PRECISIONS = ["float64", "float32"]
 
 
@@ -746,15 +748,6 @@ def test_agrees_with_embree_on_elephant(elephant, precision):
     assert rel.max() < (1e-9 if precision == "float64" else 1e-5)
 
 
-def _two_boxes_mesh():
-    """Constrained boxes [1, 3]^3 and [5, 7]^3 in a Kuhn grid of [0, 8]^3: their k-DOP holds
-    the gap between them."""
-    pts, tets = kuhn_lattice(8)
-    cen = pts[tets].mean(axis=1)
-    labels = (((cen > 1) & (cen < 3)).all(axis=1) | ((cen > 5) & (cen < 7)).all(axis=1))
-    return TetMesh.from_tets(pts, tets, labels.astype(int))
-
-
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
     """With the k-DOP ray cull on, rays from one origin outside the k-DOP take no early-exit
@@ -764,7 +757,7 @@ def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
     same every way; ``intersect`` with one origin follows the same rule."""
     from deformtet import trace as tr
 
-    mesh = _two_boxes_mesh()
+    mesh = two_boxes_mesh()
     topo = tr._topology(mesh)
     pts = topo.points(mesh, precision)
     pts64 = topo.points(mesh, "float64")
