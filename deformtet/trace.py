@@ -379,9 +379,10 @@ def _kdop_replaces_masks(hull, origins) -> bool:
     k-DOP.  Such a ray either misses the k-DOP, and the cull decides it without a walk, or
     walks through it; the masks then save only the steps from where it leaves the k-DOP to the
     domain boundary, and the masked step costs more than that: camera rays of the benchmark's
-    view and of three animations (eyes outside the k-DOP), one thread, took 5-10 % longer by
-    the packet walk with the masks than without them, and 1-2 % longer by the scalar walk,
-    with the same results (docs/walk.md, "The k-DOP cull without the early exit").  An origin
+    view and of three animations (eyes outside the k-DOP), one thread, took 5-11 % longer by
+    the packet walk with the masks than without them, and 1-3 % longer by the scalar walk,
+    with the same results (docs/walk.md, "Ray ends without reference counts, the k-DOP cull
+    without the early exit, float32 packets").  An origin
     inside the k-DOP keeps them: the cull then decides nothing, and the masks are the only
     early exit.  (A test on the widened k-DOP in floating point: it only chooses an
     optimisation.)"""
