@@ -80,8 +80,8 @@ def child(args):
 
     threads = args.threads
     numba.set_num_threads(threads)
-    from deformtet.embree import EmbreeScene, has_embree
-    from deformtet.kdtree import KdTree
+    from deformtet.accel.embree import EmbreeScene, has_embree
+    from deformtet.accel.kdtree import KdTree
 
     # warm-up: compile every kernel on a small mesh
     import trimesh

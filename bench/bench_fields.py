@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 import fields
-from deformtet.predicates import orient_tets
+from deformtet.exact.predicates import orient_tets
 
 
 def build_mesh():

@@ -37,10 +37,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from deformtet import trace  # noqa: E402
-from deformtet.animate import build_scene_mesh  # noqa: E402
-from deformtet.render import PointLight, render  # noqa: E402
-from deformtet.scene import load_scene_script  # noqa: E402
+from deformtet.accel import tetwalk as trace  # noqa: E402
+from deformtet.pipeline.animate import build_scene_mesh  # noqa: E402
+from deformtet.render.driver import PointLight, render  # noqa: E402
+from deformtet.pipeline.scene import load_scene_script  # noqa: E402
 
 
 def main(argv=None):

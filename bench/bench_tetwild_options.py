@@ -466,7 +466,7 @@ def face_conformity(points, tets, box, eps_abs):
 
 def analyse(points, tets, surf_v, surf_f, surf_bvh, diag_s, box, eps_abs, n_samples,
             seed=0):
-    from deformtet.predicates import orient_tets
+    from deformtet.exact.predicates import orient_tets
 
     res = {}
     points = np.asarray(points, np.float64)

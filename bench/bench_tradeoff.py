@@ -8,7 +8,7 @@ Writes REPORT.md, one CSV and JSON per table and PNG plots into the output folde
 """
 import sys
 
-from deformtet.cli import main
+from deformtet.pipeline.cli import main
 
 if __name__ == "__main__":
     sys.exit(main(["bench", "tradeoff", *sys.argv[1:]]))

@@ -19,8 +19,8 @@ import numba
 import numpy as np
 
 from deformtet import TetMesh
-from deformtet import predicates as P
-from deformtet.validate import Validator, first_zero_volume_time, validate
+from deformtet.exact import predicates as P
+from deformtet.exact.validate import Validator, first_zero_volume_time, validate
 
 DATA = Path(__file__).resolve().parents[1] / "deformtet" / "data"
 

@@ -39,8 +39,8 @@ import numba
 import numpy as np
 
 import deformtet
-from deformtet import trace
-from deformtet.camera import Camera
+from deformtet.accel import tetwalk as trace
+from deformtet.render.camera import Camera
 
 
 def main(argv=None):
@@ -63,7 +63,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     try:
-        from deformtet.embree import EmbreeScene, has_embree
+        from deformtet.accel.embree import EmbreeScene, has_embree
         embree_ok = has_embree()
     except ImportError:
         embree_ok = False
@@ -81,7 +81,7 @@ def main(argv=None):
                                     domain=np.stack([lo - pad, hi + pad]), **opts)
     print(f"mesh: {mesh}  ({time.perf_counter() - t0:.1f} s incl. cache)  "
           f"{len(mesh.surface_faces)} constrained triangles")
-    from deformtet.render import tile_order
+    from deformtet.render.driver import tile_order
 
     o, d = cam.rays()
     order = tile_order(args.size, args.size)  # render()'s ray order; Embree gets the same
@@ -109,7 +109,7 @@ def main(argv=None):
 
     # render()'s camera coverage cull, computed per frame (its time is added to the trace's):
     # the rays whose pixel no constrained triangle's projection covers are not walked
-    from deformtet.render import PREFIX_TILE, TILE, _prefix_tile_of_ray, _tile_corners
+    from deformtet.render.driver import PREFIX_TILE, TILE, _prefix_tile_of_ray, _tile_corners
 
     tiles = _prefix_tile_of_ray(args.size, args.size)  # the prefix tile of each ray, cached
 

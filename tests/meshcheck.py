@@ -7,7 +7,7 @@ Embree when installed) or an exact winding-number sum.
 import numpy as np
 
 from deformtet import FACE_VERTS
-from deformtet.predicates import orient_tets
+from deformtet.exact.predicates import orient_tets
 
 
 def check_orientation(mesh):
@@ -70,7 +70,7 @@ def inside(vertices, faces, points):
     tm = trimesh.Trimesh(vertices, faces, process=False)
     if trimesh.ray.has_embree:
         return tm.contains(points)
-    from deformtet._winding import winding_number_exact
+    from deformtet.mesh.winding import winding_number_exact
 
     return np.abs(winding_number_exact(vertices, faces, points)) > 0.5
 

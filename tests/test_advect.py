@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import fields
-from deformtet.predicates import orient_tets
-from deformtet.tetmesh import signed_volumes
+from deformtet.exact.predicates import orient_tets
+from deformtet.mesh.tetmesh import signed_volumes
 
 RNG = np.random.default_rng(77)
 

@@ -6,7 +6,7 @@ import pytest
 
 import deformtet as dt
 import fields
-from deformtet.animate import REPORT_FRAME_KEYS, animate
+from deformtet.pipeline.animate import REPORT_FRAME_KEYS, animate
 
 pytest.importorskip("tetgen", reason="the tetgen extra builds the small test scene quickly")
 
@@ -93,7 +93,7 @@ def test_camera_outside_the_domain_is_refused_before_output(tmp_path):
     sc = dt.Scene(**{**sc.__dict__, "camera": ((50.0, 0.0, 0.0), (0, 0, 0)), "padding": 0.01})
     # the scene's own domain always holds its camera path; a mesh built for another domain
     # does not, and the pipeline refuses it before writing anything
-    from deformtet.animate import _check_camera_inside
+    from deformtet.pipeline.animate import _check_camera_inside
 
     mesh = dt.tetrahedralize("elephant.off", backend="tetgen")
     with pytest.raises(dt.InputError, match="outside the tetrahedralized domain"):
@@ -102,7 +102,7 @@ def test_camera_outside_the_domain_is_refused_before_output(tmp_path):
 
 def test_view_screenshot_off_screen(tmp_path):
     pytest.importorskip("pyvista")
-    from deformtet.cli import main
+    from deformtet.pipeline.cli import main
 
     png = tmp_path / "view.png"
     mesh = dt.tetrahedralize("elephant.off", backend="tetgen")
@@ -122,7 +122,7 @@ import json, sys
 import deformtet as dt
 import fields
 
-an = sys.modules["deformtet.animate"]  # (the package exports the function animate too)
+an = sys.modules["deformtet.pipeline.animate"]  # (the package exports the function animate too)
 
 
 def compiled():

@@ -12,8 +12,9 @@ import textwrap
 
 SCRIPT = textwrap.dedent("""
     import numpy as np
-    from deformtet import TetMesh, intersect, render, trace
-    from deformtet.camera import Camera
+    from deformtet import TetMesh, intersect, render
+    from deformtet.accel import tetwalk as trace
+    from deformtet.render.camera import Camera
     from deformtet.study.extremes import kuhn_lattice
 
     pts, tets = kuhn_lattice(6)

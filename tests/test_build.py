@@ -4,9 +4,9 @@ import pytest
 import trimesh
 
 import deformtet as dt
-from deformtet.build import BackendError, run_isolated
-from deformtet.metrics import distance_to_mesh
-from deformtet.surfaces import load_surface
+from deformtet.mesh.build import BackendError, run_isolated
+from deformtet.mesh.metrics import distance_to_mesh
+from deformtet.mesh.surfaces import load_surface
 from tests.meshcheck import check_closed_manifold, check_labels, check_neighbors, check_orientation
 
 tetgen = pytest.importorskip("tetgen", reason="the tetgen extra is not installed "

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import trimesh
 
-import deformtet.embree as dembree
-from deformtet._raytri import brute_force_intersect, ray_face_distance
-from deformtet.kdtree import KdTree
+import deformtet.accel.embree as dembree
+from deformtet.accel._kernels.raytri import brute_force_intersect, ray_face_distance
+from deformtet.accel.kdtree import KdTree
 
 DATA = Path(__file__).resolve().parents[1] / "deformtet" / "data"
 REASON = "embreex is not installed (the optional extra: pip install deformtet[embree])"

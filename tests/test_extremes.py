@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from deformtet import Camera, render
-from deformtet._raytri import brute_force_intersect
+from deformtet.accel._kernels.raytri import brute_force_intersect
 from deformtet.study import extremes as E
-from deformtet.trace import F32_MAX_ROUNDING_REL, check_float32, intersect
+from deformtet.accel.tetwalk import F32_MAX_ROUNDING_REL, check_float32, intersect
 
 
 def _wrong(mesh, o, d, t, face, precision):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from deformtet._raytri import brute_force_intersect, ray_face_distance
-from deformtet.kdtree import KdTree, TraversalCounters, nodes_visited_image
+from deformtet.accel._kernels.raytri import brute_force_intersect, ray_face_distance
+from deformtet.accel.kdtree import KdTree, TraversalCounters, nodes_visited_image
 
 DATA = Path(__file__).resolve().parents[1] / "deformtet" / "data"
 BUILDS = [("sah", False), ("sah", True), ("binned", False), ("binned", True)]
@@ -427,7 +427,7 @@ def test_ray_origins_on_split_planes(method, clip):
 @pytest.mark.parametrize("method,clip", BUILDS)
 def test_parallel_build_is_the_serial_tree(monkeypatch, method, clip):
     """Subtrees built concurrently and stitched in give the serial tree exactly."""
-    import deformtet.kdtree as kd
+    import deformtet.accel.kdtree as kd
     monkeypatch.setattr(kd, "_MIN_TASK_TRIANGLES", 40)  # many subtree tasks
     m = trimesh.load(DATA / "elephant.off")
     a = KdTree.build(m.vertices, m.faces, method=method, clip=clip, n_threads=1)
@@ -448,7 +448,7 @@ def test_parallel_build_is_the_serial_tree(monkeypatch, method, clip):
 def test_parallel_build_without_subtrees_and_unused_vertices(monkeypatch):
     """Coincident triangles cannot be split (no subtree tasks); unused far vertices (as in a tet
     mesh's point array) do not enter the bounds."""
-    import deformtet.kdtree as kd
+    import deformtet.accel.kdtree as kd
     monkeypatch.setattr(kd, "_MIN_TASK_TRIANGLES", 4)
     v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [50.0, 50.0, 50.0]])
     f = np.tile([[0, 1, 2]], (40, 1))

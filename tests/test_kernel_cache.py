@@ -17,10 +17,11 @@ def test_kernel_cache_is_dropped_when_a_kernel_source_changes(tmp_path):
     pkg.mkdir()
     cache.mkdir()
     for m in kc.KERNEL_MODULES:
+        (pkg / f"{m}.py").parent.mkdir(parents=True, exist_ok=True)
         (pkg / f"{m}.py").write_text(f"# {m}\n")
-    kernels = ["_walk_kernels._walk-604.py311.nbi", "_walk_kernels._walk-604.py311.1.nbc",
-               "_packet_kernels._packet_chunk-400.py311.nbi"]
-    others = ["fields_helpers.f-1.py311.nbi", "_walk_kernels.cpython-311.pyc"]
+    kernels = ["walk._walk-604.py311.nbi", "walk._walk-604.py311.1.nbc",
+               "packets._packet_chunk-400.py311.nbi"]
+    others = ["fields_helpers.f-1.py311.nbi", "walk.cpython-311.pyc"]
     _fake_cache(cache, kernels + others)
     # no stamp yet: the kernels' cache files go, the rest stays, and a stamp is written
     assert kc.check_kernel_cache(str(pkg), str(cache)) == len(kernels)
@@ -31,9 +32,9 @@ def test_kernel_cache_is_dropped_when_a_kernel_source_changes(tmp_path):
     _fake_cache(cache, kernels)
     assert kc.check_kernel_cache(str(pkg), str(cache)) == 0
     assert all((cache / n).exists() for n in kernels)
-    # an edit of one module (as of _walk_kernels, whose helpers the packet kernel inlines)
-    # drops every kernel module's cache, the packet kernel's included
-    (pkg / "_walk_kernels.py").write_text("# edited\n")
+    # an edit of one module (as of the walk's kernels, whose helpers the packet kernel
+    # inlines) drops every kernel module's cache, the packet kernel's included
+    (pkg / "accel" / "_kernels" / "walk.py").write_text("# edited\n")
     assert kc.check_kernel_cache(str(pkg), str(cache)) == len(kernels)
     assert not any((cache / n).exists() for n in kernels)
     assert (cache / kc.STAMP_NAME).read_text().strip() != stamp
@@ -43,16 +44,18 @@ def test_kernel_cache_check_covers_every_kernel_module():
     """Every module of the package that compiles numba code is in KERNEL_MODULES."""
     pkg = os.path.dirname(kc.__file__)
     found = set()
-    for name in os.listdir(pkg):
-        if name.endswith(".py") and name != "_kernel_cache.py":
-            with open(os.path.join(pkg, name)) as f:
-                src = f.read()
-            if "njit" in src or "@intrinsic" in src:
-                found.add(name[:-3])
+    for root, _, names in os.walk(pkg):
+        for name in names:
+            if name.endswith(".py") and name != "_kernel_cache.py":
+                with open(os.path.join(root, name)) as f:
+                    src = f.read()
+                if "njit" in src or "@intrinsic" in src:
+                    found.add(os.path.relpath(os.path.join(root, name[:-3]), pkg).replace(os.sep, "/"))
     assert found and found <= set(kc.KERNEL_MODULES), found - set(kc.KERNEL_MODULES)
-    # and the package's own stamp is current after import
+    # and the package's own stamp is current after import, beside every kernel module's cache
     import deformtet  # noqa: F401
 
-    d = kc.numba_cache_dir(os.path.join(pkg, "_walk_kernels.py"))
-    with open(os.path.join(d, kc.STAMP_NAME)) as f:
-        assert f.read().strip() == kc.kernel_sources_digest(pkg)
+    for m in kc.KERNEL_MODULES:
+        d = kc.numba_cache_dir(os.path.join(pkg, *m.split("/")) + ".py")
+        with open(os.path.join(d, kc.STAMP_NAME)) as f:
+            assert f.read().strip() == kc.kernel_sources_digest(pkg)

@@ -7,8 +7,9 @@ import itertools
 import numpy as np
 import pytest
 
-from deformtet import TetMesh, render, trace
-from deformtet.camera import Camera
+from deformtet import TetMesh, render
+from deformtet.accel import tetwalk as trace
+from deformtet.render.camera import Camera
 from deformtet.study.extremes import kuhn_lattice
 
 from _meshes import two_boxes_mesh

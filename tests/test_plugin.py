@@ -46,7 +46,7 @@ def _run(pytester, files):
     d = pytester.mkdir("scenes")
     for name, text in files.items():
         (d / name).write_text(textwrap.dedent(text))
-    return pytester.runpytest("-p", "deformtet.pytest_plugin", "--scenes", str(d), "-q",
+    return pytester.runpytest("-p", "deformtet.pipeline.pytest_plugin", "--scenes", str(d), "-q",
                               "-p", "no:cacheprovider")
 
 
@@ -84,9 +84,9 @@ def test_frames_between_check_frames_are_validated():
     import fields
 
     import deformtet as dt
-    from deformtet.animate import build_scene_mesh
-    from deformtet.check import check_scene
-    from deformtet.validate import validate
+    from deformtet.pipeline.animate import build_scene_mesh
+    from deformtet.pipeline.check import check_scene
+    from deformtet.exact.validate import validate
 
     twist = fields.Twist(axis=(0, 1, 0), radius=0.8, strength=5.0)
     sc = dt.Scene(name="inverts_and_returns", surfaces=["elephant.off"],
@@ -129,7 +129,7 @@ def test_checks_apply_the_scenes_inversion_policy():
     retries with smaller steps, then fails with the policy's own diagnosis; 'rebuild'
     re-tetrahedralizes where tets would invert, so every frame is valid and rendered frames
     still match the kd-tree, and the reversible check says why it cannot apply."""
-    from deformtet.check import check_scene
+    from deformtet.pipeline.check import check_scene
 
     for backwards in (False, True):  # substeps of a backwards frame step backwards too
         res = {r.check: r for r in check_scene(_inverting_scene("substep", backwards))}
@@ -157,7 +157,7 @@ def test_check_frame_times_follow_the_animation():
     backwards), check frames snapped onto the animation's frames they equal up to rounding."""
     import numpy as np
 
-    from deformtet.check import _frame_events
+    from deformtet.pipeline.check import _frame_events
 
     anim = np.linspace(0.0, 1.0, 16)
     times, in_anim, rendered = _frame_events(anim, np.linspace(0.0, 1.0, 6))
@@ -173,7 +173,7 @@ def test_check_frame_times_follow_the_animation():
 def test_check_table_says_why_a_check_failed_or_was_skipped():
     """``deformtet check``'s table: a failure's and a skip's message are printed under their row,
     an ok check's row stands alone."""
-    from deformtet.check import CheckResult, format_table
+    from deformtet.pipeline.check import CheckResult, format_table
 
     rows = [CheckResult("s", "build", True, message="unused", numbers={"n_tets": 10}),
             CheckResult("s", "reversible", True, skipped=True, message="declares no field"),

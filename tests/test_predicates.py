@@ -5,7 +5,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from deformtet import predicates as P
+from deformtet.exact import predicates as P
 
 
 # ------------------------------------------------------------------ independent reference

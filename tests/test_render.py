@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 
 from deformtet import TetMesh
-from deformtet.camera import Camera
-from deformtet.colormap import DEFAULT_COST_VMAX, cost_to_rgb
-from deformtet.render import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
-from deformtet.predicates import orient3d_exact
-from deformtet.trace import intersect, locate
+from deformtet.render.camera import Camera
+from deformtet.render.colormap import DEFAULT_COST_VMAX, cost_to_rgb
+from deformtet.render.driver import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
+from deformtet.exact.predicates import orient3d_exact
+from deformtet.accel.tetwalk import intersect, locate
 
 from _meshes import two_boxes_mesh
 
@@ -191,8 +191,8 @@ def test_accelerator_counters_become_steps(scene):
 def test_one_pixel_camera_with_every_renderer(scene):
     """A 1 x 1 camera: its single broadcast origin row is a read-only view that is already
     contiguous; the kd-tree's ray checks must still hand the kernels writable arrays."""
-    from deformtet.camera import Camera
-    from deformtet.kdtree import KdTree
+    from deformtet.render.camera import Camera
+    from deformtet.accel.kdtree import KdTree
 
     cam = Camera(CAM.eye, (0.0, 0.0, 0.0), fov_deg=30, width=1, height=1)
     kd = KdTree.build(scene.points, scene.surface_faces)
@@ -229,7 +229,7 @@ def test_cost_colour_scale():
 
 
 def test_tile_order_is_a_permutation_of_tiles():
-    from deformtet.render import tile_order
+    from deformtet.render.driver import tile_order
 
     order = tile_order(5, 7, tile=2)
     np.testing.assert_array_equal(np.sort(order), np.arange(35))
@@ -243,7 +243,7 @@ def test_tile_order_is_a_permutation_of_tiles():
 def test_gamma_encoding_by_thresholds_matches_the_formula():
     """The shader's 8-bit encoding (binary search of the step thresholds) against the direct
     round(255 v ** (1 / GAMMA)), on a dense grid, on every step and at both sides of it."""
-    from deformtet import _shade_kernels as sk
+    from deformtet.render import _kernels as sk
 
     thr = sk.encode_thresholds(GAMMA)
     steps = thr[np.isfinite(thr)]
@@ -418,7 +418,7 @@ def test_coverage_modes_follow_the_eye_component(scene):
     """The surfaces' triangles (outward-oriented, as trimesh makes them) seen from outside are
     reached from outside only (mode -1: their normal points towards the outside); from inside the
     ball the ball's triangles are reached from inside (+1) and the floor's not at all (2)."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     topo = tr._topology(scene)
     pts = topo.points(scene, "float64")
@@ -432,7 +432,7 @@ def test_coverage_modes_follow_the_eye_component(scene):
 def test_beyond_bound():
     """_beyond skips a triangle exactly when the eye is beyond its plane (on the side of
     sign * normal) by more than its documented bound."""
-    from deformtet import _coverage_kernels as ck
+    from deformtet.accel._kernels import coverage as ck
 
     rng = np.random.default_rng(2)
     for _ in range(200):
@@ -470,7 +470,7 @@ def test_coverage_cull_with_a_telephoto_camera():
 
 
 def test_camera_coverage_rejects_bad_input():
-    from deformtet.trace import camera_coverage
+    from deformtet.accel.tetwalk import camera_coverage
 
     cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=8, height=8)
     tri = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 0.0]])
@@ -487,7 +487,7 @@ def test_camera_coverage_rejects_bad_input():
 def test_coverage_modes_only_for_an_eye_clear_of_its_tet(scene):
     """The coverage modes assume every walk starts in the eye's tet: render uses them only
     for an eye clear of its tet's faces (not for an eye on a lattice vertex)."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
     from deformtet.study.extremes import kuhn_lattice
 
     topo = tr._topology(scene)
@@ -509,8 +509,8 @@ def test_eye_clear_threshold():
     slack, relative to the largest coordinate) from every face's plane: eyes placed at 0.9 and
     1.1 tolerances from one face of random tets (the other faces far) fall on either side of it;
     a flat tet, and one with a degenerate face, is never clear."""
-    from deformtet import trace as tr
-    from deformtet._walk_kernels import _FVA
+    from deformtet.accel import tetwalk as tr
+    from deformtet.accel._kernels.walk import _FVA
 
     rng = np.random.default_rng(5)
     rel = 16.0 * tr.COVERAGE_SLACK * 2.0**-53 * 2.0
@@ -549,7 +549,7 @@ def test_eye_clear_threshold():
 
 
 def test_tiles_covered_matches_numpy():
-    from deformtet.trace import tiles_covered
+    from deformtet.accel.tetwalk import tiles_covered
 
     rng = np.random.default_rng(3)
     for h, w, tile in ((64, 64, 8), (37, 50, 8), (5, 3, 4), (40, 48, 16)):
@@ -565,8 +565,8 @@ def test_coverage_in_tile_order_with_prefix_flags():
     mask permuted by ``tile_order``, and its prefix-tile flags are ``tiles_covered``'s, for
     image sizes with partial tiles, with 1 to 4 per-thread images ORed (whatever the threads
     here), and for no triangles or one reaching the eye's plane."""
-    from deformtet.render import tile_order
-    from deformtet.trace import _camera_coverage, tiles_covered
+    from deformtet.render.driver import tile_order
+    from deformtet.accel.tetwalk import _camera_coverage, tiles_covered
 
     rng = np.random.default_rng(5)
     pts = rng.uniform(-1.0, 1.0, (300, 3))
@@ -608,7 +608,7 @@ def test_camera_coverage_is_conservative():
     exactly at a vertex or on an edge, and only pixels near the triangles.  Triangles are built
     around pixel rays: tiny ones touching a pixel's ray at a vertex (the ray is the only one
     near them), and ones whose edge passes through two pixel rays."""
-    from deformtet.trace import camera_coverage
+    from deformtet.accel.tetwalk import camera_coverage
 
     rng = np.random.default_rng(11)
     cam = Camera([0.2, -0.1, 3.0], [0.0, 0.0, 0.0], fov_deg=35, width=48, height=40)
@@ -646,7 +646,7 @@ def test_camera_coverage_is_conservative():
 def test_camera_coverage_near_and_behind_the_eye():
     """A triangle reaching the eye's plane leaves nothing culled (None); one wholly behind the
     eye marks nothing; one in front marks its pixels."""
-    from deformtet.trace import camera_coverage
+    from deformtet.accel.tetwalk import camera_coverage
 
     cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=32, height=32)
     faces = np.array([[0, 1, 2]])
@@ -663,7 +663,7 @@ def test_camera_coverage_near_and_behind_the_eye():
 
 def test_tile_certificate_holds_inside_the_cone():
     """_certified's sign holds for the walk's own edge sign on rays inside the corner cone."""
-    from deformtet import _walk_kernels as K
+    from deformtet.accel._kernels import walk as K
 
     rng = np.random.default_rng(5)
     n_cert = 0
@@ -691,8 +691,8 @@ def test_tile_certificate_holds_inside_the_cone():
 def test_tile_prefix_stops_at_early_exit_bits(scene):
     """A tile's prefix never crosses a face whose early-exit bits a ray of the tile may have:
     with every bit set on every face no step is shared, with none some are."""
-    from deformtet import trace as tr
-    from deformtet.render import _tile_corners
+    from deformtet.accel import tetwalk as tr
+    from deformtet.render.driver import _tile_corners
 
     topo = tr._topology(scene)
     pts = topo.points(scene, "float64")
@@ -717,9 +717,9 @@ def test_tile_prefix_stops_at_the_first_flagged_face(scene, monkeypatch):
     bits on the vertices far from the eye only, each tile's prefix is its unflagged walk cut
     just before the first face it would enter whose three vertices all carry them (the walk
     itself read step by step from prefixes capped at 1, 2, ... steps)."""
-    from deformtet import trace as tr
-    from deformtet import _walk_kernels as K
-    from deformtet.render import _tile_corners
+    from deformtet.accel import tetwalk as tr
+    from deformtet.accel._kernels import walk as K
+    from deformtet.render.driver import _tile_corners
 
     topo = tr._topology(scene)
     pts = topo.points(scene, "float64")
@@ -767,8 +767,8 @@ def test_unconfirmed_prefix_start_falls_back_to_the_eye(scene):
     corrupt every tile's start to the eye's tet entered through face j, 7 tets after the eye.
     Rays that do enter the eye's tet through j (behind the eye) confirm it and walk on from its
     exit (the same walk, 7 tets more); every other ray must fall back: same faces and depths."""
-    from deformtet import trace as tr
-    from deformtet.render import _tile_corners
+    from deformtet.accel import tetwalk as tr
+    from deformtet.render.driver import _tile_corners
 
     topo = tr._topology(scene)
     pts = topo.points(scene, "float64")
@@ -802,7 +802,7 @@ def test_render_without_coverage_takes_the_early_exit_only_from_inside_the_kdop(
     replaces the early exit, so every camera ray's tets are those of a trace with no masks;
     for an eye inside it (the gap between two boxes) the rays take the masks.  The two kinds
     of trace differ there (else this test could not tell), and the faces agree."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     mesh = two_boxes_mesh()
     topo = tr._topology(mesh)

@@ -5,9 +5,9 @@ import trimesh
 
 import deformtet as dt
 from deformtet import Camera, TetMesh, render
-from deformtet._raytri import brute_force_intersect
-from deformtet.kdtree import KdTree
-from deformtet.trace import intersect, locate
+from deformtet.accel._kernels.raytri import brute_force_intersect
+from deformtet.accel.kdtree import KdTree
+from deformtet.accel.tetwalk import intersect, locate
 from tests.conftest import kuhn_grid
 
 
@@ -182,10 +182,10 @@ def test_render_matches_kdtree_and_embree(elephant_scene):
     both = (r.face >= 0) & (k.face >= 0)
     assert np.allclose(r.depth[both], k.depth[both], rtol=1e-9)
     assert np.isinf(r.depth[r.face < 0]).all()
-    from deformtet.embree import has_embree
+    from deformtet.accel.embree import has_embree
 
     if has_embree():
-        from deformtet.embree import EmbreeScene
+        from deformtet.accel.embree import EmbreeScene
 
         e = render(mesh, cam, light=light, accelerator=EmbreeScene(mesh.points,
                                                                      mesh.surface_faces))

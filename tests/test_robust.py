@@ -6,9 +6,9 @@ import pytest
 import trimesh
 
 import deformtet as dt
-import deformtet.build as build
-from deformtet.build import BackendCrash, run_isolated
-from deformtet.surfaces import load_surface
+import deformtet.mesh.build as build
+from deformtet.mesh.build import BackendCrash, run_isolated
+from deformtet.mesh.surfaces import load_surface
 from tests.meshcheck import check_closed_manifold, check_labels, check_neighbors, check_orientation
 
 FAST = dict(edge_length=0.2, epsilon=4e-3)  # coarse fTetWild settings: quick tests
@@ -70,7 +70,7 @@ def test_open_elephant_with_holes(tmp_path):
     check_neighbors(m)
     check_closed_manifold(m.surface_faces)
     # an independent winding-number test on the open input (exact sum, threshold 1/2)
-    from deformtet._winding import winding_number_exact
+    from deformtet.mesh.winding import winding_number_exact
 
     s = load_surface("elephant-with-holes.off")
     idx = np.random.default_rng(0).choice(m.n_tets, 2000, replace=False)
@@ -174,7 +174,7 @@ def test_ftetwild_pre_decimation(tmp_path):
 
 
 def test_decimation_bad_budget():
-    from deformtet.build import decimate_surfaces
+    from deformtet.mesh.build import decimate_surfaces
 
     s = load_surface(trimesh.creation.icosphere(subdivisions=3))
     with pytest.raises(ValueError, match="max_triangles"):

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from deformtet.cli import main
+from deformtet.pipeline.cli import main
 from deformtet.study import tetra
 from deformtet.study.common import image_error, markdown_table, write_table
 from deformtet.study.report import run_study

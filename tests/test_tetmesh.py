@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from deformtet import FACE_VERTS, TetMesh, TetMeshError
-from deformtet.predicates import orient_tets
+from deformtet.exact.predicates import orient_tets
 from tests.conftest import kuhn_grid
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from deformtet import TetMesh
-from deformtet.validate import (
+from deformtet.exact.validate import (
     FrameStep,
     InvalidFrameError,
     InversionPolicy,

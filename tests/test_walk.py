@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from deformtet import TetMesh
-from deformtet import _walk_kernels as K
-from deformtet.predicates import orient3d_exact
+from deformtet.accel._kernels import walk as K
+from deformtet.exact.predicates import orient3d_exact
 from deformtet.study.extremes import kuhn_lattice
-from deformtet.trace import TetWalk, intersect, locate
+from deformtet.accel.tetwalk import TetWalk, intersect, locate
 
 from _meshes import two_boxes_mesh
 
@@ -393,7 +393,7 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, preci
     origin, given as one row or as the eye's frame (the points translated to it), and a single
     shared start tet, must give, ray by ray, exactly what tracing in input order with one origin
     and one start tet per ray gives."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     rng = np.random.default_rng(21)
     n = 3000
@@ -438,7 +438,7 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, preci
 def _box_rays(precision, seed, n=20000):
     """A Kuhn grid whose constrained box fills 1/216 of the domain, and n random rays from
     inside the domain: (topology, points, origins, directions, start tets)."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
     rng = np.random.default_rng(seed)
@@ -454,7 +454,7 @@ def _box_rays(precision, seed, n=20000):
 def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     """Rays that leave the constrained faces' bounding box for good stop there as misses: every
     face and depth must equal those of the walk run to the domain boundary, with fewer tets."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     topo, pts, o, d, start = _box_rays(precision, seed=8)
     n = len(d)
@@ -486,7 +486,7 @@ def test_no_masks_walk_equals_the_all_zero_masks_walk(precision):
     (the first copy, testing each face and never exiting): rays starting inside tets, rays
     passing through a given triangle, rays starting on a face (as shadow rays do) and rays
     stopped by a small step cap; with the real masks the misses end earlier."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     topo, pts, o, d, start = _box_rays(precision, seed=9)
     n = len(d)
@@ -526,8 +526,8 @@ def test_chunk_size_changes_no_result(monkeypatch):
     """The rays' split into parallel tasks (``_chunk_size``) changes no output and drops no
     ray: tasks of 1, 7 (a partial last one), 64 and 1,024 rays, and the default; the default
     shrinks its tasks for few rays, down to 64."""
-    from deformtet import trace as tr
-    from deformtet import _walk_kernels as K
+    from deformtet.accel import tetwalk as tr
+    from deformtet.accel._kernels import walk as K
 
     assert K._chunk_size(10**6, 2) == 1024 and K._chunk_size(16384, 2) == 1024
     assert K._chunk_size(16383, 2) == 512 and K._chunk_size(100, 4) == 64
@@ -552,7 +552,7 @@ def test_early_exit_masks_widen_the_box(precision):
     for faces beyond the widened slabs: never on a face whose vertices all lie on the
     constrained box (they touch its planes: a narrowed slab would mark the box's own faces and
     stop rays before they hit them), always on a face a full grid step beyond a plane."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
     topo = tr._topology(mesh)
@@ -615,7 +615,7 @@ def test_kdop_cull_is_conservative(precision):
     """The k-DOP ray cull never culls a ray that meets the exact k-DOP of the constrained
     vertices (rays aimed exactly at those vertices graze it), and does cull every ray that misses
     it by a clear gap (against an exact rational slab test)."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     rng = np.random.default_rng(11)
     pts = rng.normal(size=(40, 3)) * [3.0, 1.0, 2.0] + [10.0, -4.0, 7.0]
@@ -727,8 +727,8 @@ def elephant():
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_agrees_with_embree_on_elephant(elephant, precision):
     pytest.importorskip("embreex", reason="the embree extra (embreex) is the anchor")
-    from deformtet.camera import Camera
-    from deformtet.embree import EmbreeScene
+    from deformtet.render.camera import Camera
+    from deformtet.accel.embree import EmbreeScene
 
     lo, hi = elephant.bounds
     cam = Camera(eye=[0.1, 0.2, 0.6], target=[0.0, 0.0, 0.0], fov_deg=60, width=128,
@@ -755,7 +755,7 @@ def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
     masks, not those of one given them.  From an origin inside the k-DOP (the gap between two
     boxes), and for rays with their own origins, the masks stay.  The faces and depths are the
     same every way; ``intersect`` with one origin follows the same rule."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     mesh = two_boxes_mesh()
     topo = tr._topology(mesh)
@@ -802,7 +802,7 @@ def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
 def test_t_max_cut_keeps_the_walk_end(precision):
     """A hit beyond t_max is a miss at infinity (status 1, face -1) whose other outputs are
     the uncut walk's end: its tet, local face, vertex ids and barycentrics on that face."""
-    from deformtet import trace as tr
+    from deformtet.accel import tetwalk as tr
 
     topo, pts, o, d, start = _box_rays(precision, seed=12, n=4000)
     args = (topo, pts, precision, o, d, start)

@@ -116,14 +116,14 @@ def reference_hits(vertices, faces, origins, directions):
     """Oracle nearest hits on a triangle soup: Embree (robust, float64 refine) when installed,
     otherwise the SAH kd-tree.  Returns ``(t (n,) inf = miss, face (n,) -1 = miss, name)``."""
     try:
-        from ..embree import EmbreeScene, has_embree
+        from ..accel.embree import EmbreeScene, has_embree
         if has_embree():
             sc = EmbreeScene(vertices, faces)
             t, f = sc.intersect(origins, directions)
             return np.asarray(t, float), np.asarray(f, np.int64), "embree"
     except ImportError:
         pass
-    from ..kdtree import KdTree
+    from ..accel.kdtree import KdTree
 
     tree = KdTree.build(vertices, faces)
     t, f = tree.intersect(origins, directions)

@@ -183,7 +183,7 @@ def compare_with_oracle(points, faces, origins, directions, t, face, *, precisio
     -------
     Comparison
     """
-    from .._raytri import brute_force_intersect
+    from ..accel._kernels.raytri import brute_force_intersect
 
     tol = TOLERANCES[precision]
     P = np.asarray(points, dtype=np.float64)
@@ -315,7 +315,7 @@ def kuhn_scene(n: int = 6):
     vertices), label 1 inside the box [2, 4]^3 and label 2 where ``x - y > n / 2``: the box
     surface (axis-aligned) and the slanted wall ``x - y = n / 2`` are constrained, and every
     vertex, edge and face lies on exactly representable coordinates."""
-    from ..tetmesh import TetMesh
+    from ..mesh.tetmesh import TetMesh
 
     pts, tets = kuhn_lattice(n)
     cen = pts[tets].mean(axis=1)
@@ -355,7 +355,7 @@ def sphere_scene(subdiv: int = 2, half: float = 2.0):
     import tetgen
     import trimesh
 
-    from ..tetmesh import TetMesh
+    from ..mesh.tetmesh import TetMesh
 
     s = trimesh.creation.icosphere(subdivisions=subdiv, radius=1.0)
     box = trimesh.creation.box(bounds=[[-half] * 3, [half] * 3])
@@ -370,7 +370,7 @@ def sphere_scene(subdiv: int = 2, half: float = 2.0):
 
 def transformed(mesh, scale=1.0, offset=0.0):
     """The same topology over ``points * scale + offset`` (also its rest positions)."""
-    from ..tetmesh import TetMesh
+    from ..mesh.tetmesh import TetMesh
 
     p = mesh.points * scale + np.asarray(offset, dtype=np.float64)
     return TetMesh(p, mesh.tets, mesh.neighbors, mesh.constrained, mesh.labels,
@@ -517,8 +517,8 @@ class Case:
 
 def _trace(case, precision, fallback):
     """(t, face, counters) of the case's rays."""
-    from ..render import render
-    from ..trace import intersect
+    from ..render.driver import render
+    from ..accel.tetwalk import intersect
 
     if case.camera is None:
         r = intersect(case.mesh, case.origins, case.directions, precision=precision,
@@ -550,7 +550,7 @@ def measure_case(case, precision) -> dict:
     raw walk in ``precision``; ``retried``, ``precision_used`` and ``wrong_after_fallback`` those
     of the default pipeline (float32 falls back to float64 where it must).
     """
-    from .._raytri import brute_force_intersect
+    from ..accel._kernels.raytri import brute_force_intersect
 
     t_start = time.perf_counter()
     o, d = _rays(case)
@@ -616,7 +616,7 @@ def _twist_to_inversion(mesh, variant=0):
     points, the first invalid points, the time of the last valid frame, the frame step."""
     import fields
 
-    from ..validate import validate
+    from ..exact.validate import validate
 
     axis, center = TWISTS[variant]
     fld = fields.Twist(axis=axis, center=center, radius=1.8, strength=1.0)
@@ -650,8 +650,8 @@ def sliver_cases(mesh, rng, n_rays, ratios=(1e-6, 1e-9)) -> list:
     first sliver is a matter of its coordinates), if there is one.  Rays are aimed through the 8
     flattest tets.
     """
-    from ..trace import check_float32
-    from ..validate import first_zero_volume_time, validate
+    from ..accel.tetwalk import check_float32
+    from ..exact.validate import first_zero_volume_time, validate
 
     p, q, t, dt = _twist_to_inversion(mesh)
     s_star, _ = first_zero_volume_time(p, q, mesh.tets)
@@ -682,7 +682,7 @@ def sliver_cases(mesh, rng, n_rays, ratios=(1e-6, 1e-9)) -> list:
             else:
                 hi = mid
         cases.append(make(lo, f"c sliver, min volume ratio {ratio:g}"))
-    from .. import trace as _tr
+    from ..accel import tetwalk as _tr
 
     topo = _tr._topology(mesh)
     for variant in range(len(TWISTS)):
@@ -705,9 +705,9 @@ def _inversion_rows(mesh, level, rng, progress) -> tuple:
     the first inversion."""
     import fields
 
-    from ..camera import Camera
-    from ..render import render
-    from ..validate import InvertedMeshError, advance_frame, validate
+    from ..render.camera import Camera
+    from ..render.driver import render
+    from ..exact.validate import InvertedMeshError, advance_frame, validate
 
     def field_of(s):
         return fields.Twist(axis=(0, 0, 1), center=(0, 0, 0), radius=1.8, strength=s)
@@ -768,7 +768,7 @@ def _inversion_rows(mesh, level, rng, progress) -> tuple:
 
 def build_cases(level: str, rng=None) -> list:
     """The ray cases a-e (case f runs through the frame validation, see ``run``)."""
-    from ..camera import Camera
+    from ..render.camera import Camera
 
     check_level(level)
     rng = np.random.default_rng(2024) if rng is None else rng

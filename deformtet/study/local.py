@@ -31,14 +31,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import build as _build
-from ..camera import Camera
-from ..colormap import DEFAULT_COST_VMAX, cost_to_rgb
-from ..kdtree import KdTree
-from ..render import render, tile_order
-from ..scene import Scene, required_domain
-from ..trace import intersect
-from ..surfaces import InputError, data_path
+from ..mesh import build as _build
+from ..render.camera import Camera
+from ..render.colormap import DEFAULT_COST_VMAX, cost_to_rgb
+from ..accel.kdtree import KdTree
+from ..render.driver import render, tile_order
+from ..pipeline.scene import Scene, required_domain
+from ..accel.tetwalk import intersect
+from ..mesh.surfaces import InputError, data_path
 from .common import StudyResult, check_level, median_seconds, savefig
 
 #: A ray is "far" from the model when the segment from the eye to its hit in the stadium-only

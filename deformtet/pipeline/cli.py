@@ -112,7 +112,7 @@ def _bench_scripts() -> dict:
 
 def _cmd_bench(args) -> int:
     if args.name == "tradeoff":
-        from .study.report import PARTS, run_study
+        from ..study.report import PARTS, run_study
 
         level = "tiny" if args.tiny else "quick" if args.quick else "full"
         out = args.out or f"out/tradeoff-{level}"
@@ -195,7 +195,7 @@ def main(argv=None) -> int:
     else:
         args = parser.parse_args(raw)
         args.rest = []
-    from .surfaces import InputError
+    from ..mesh.surfaces import InputError
 
     try:
         return args.func(args)

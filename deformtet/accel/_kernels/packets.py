@@ -49,7 +49,7 @@ from numba import prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from ._walk_kernels import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
+from .walk import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
                             ST_MISS, _end_unwalked, _eye_frame, _hit_values, _is_f32, _kdop_miss,
                             _kdop_offsets, _pick, _pierced, _proj_at, _ray_cull_mask,
                             _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye,

@@ -181,7 +181,7 @@ class TetMesh:
             lines). ``mesh.tet_order[i]`` is then the input index of tet ``i`` and
             ``mesh.point_order[j]`` that of point ``j``.
         """
-        from .predicates import orient_tets
+        from ..exact.predicates import orient_tets
 
         points = np.ascontiguousarray(points, dtype=np.float64)
         tets = np.array(tets, dtype=np.int64, copy=True)
@@ -320,7 +320,7 @@ class TetMesh:
 
     def intersect(self, origins, directions, **kwargs):
         """Trace rays by the tet walk: ``(t, face, steps)``; see :func:`deformtet.trace.intersect`."""
-        from .trace import intersect
+        from ..accel.tetwalk import intersect
 
         return intersect(self, origins, directions, **kwargs)
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _shade_kernels as _sk
+from . import _kernels as _sk
 
 
 def _vec3(v, name: str) -> np.ndarray:

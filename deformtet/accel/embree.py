@@ -20,7 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ._raytri import as_mesh, as_rays, ray_face_distance
+from ._kernels.raytri import as_mesh, as_rays, ray_face_distance
 
 try:  # soft import: the extra is optional
     from embreex import rtcore_scene as _rtcs

@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit, prange
 from numba.types import Tuple, b1, f8, i1, i4, i8, void
 
-from ._raytri import _hit_t, _prepare_ray
+from .raytri import _hit_t, _prepare_ray
 
 LEAF = 3
 _BOTH = 0

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from ._winding import WindingNumber
+from .. import __version__
+from .winding import WindingNumber
 from .surfaces import InputError, Surface, load_surfaces, surfaces_bounds
 from .tetmesh import TetMesh, TetMeshError
 
@@ -364,7 +364,7 @@ def _build_tetgen(surfaces, domain, options, isolate, progress):
     extra = {}
     n_smooth = int(options.get("smooth_passes", TETGEN_SMOOTH_PASSES))
     if n_smooth > 0:
-        from ._smooth import smooth_free_vertices
+        from .smoothing import smooth_free_vertices
 
         fixed = np.zeros(len(points), dtype=bool)
         fixed[:len(verts)] = True  # surface and box vertices: the PLC
@@ -465,7 +465,7 @@ def _build_ftetwild(surfaces, domain, options, isolate, progress):
         raise BackendError("ftetwild returned no tets; try a smaller epsilon or edge length")
     centroids = points[tets].mean(axis=1)
     labels = _region_labels(surfaces, centroids)
-    from ._manifold import make_manifold
+    from .manifold import make_manifold
 
     labels, relabelled = make_manifold(points, tets, labels)
     mesh = TetMesh.from_tets(points, tets, labels, reorder=True)
@@ -609,7 +609,7 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
                          f"options are {sorted(known)} (see the tetrahedralize docstring)")
     repair = bool(options.pop("repair", backend == "auto"))
     timeout = options.pop("timeout", None)
-    from .robust import prepare_surfaces
+    from .repair import prepare_surfaces
 
     surfs, repairs = prepare_surfaces(surfaces, repair=repair)
     dom = _check_domain(default_domain(surfs) if domain is None else domain, surfs)
@@ -627,7 +627,7 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     opts = {"quality": bool(quality), **options}
     _TIMEOUT["seconds"] = None if timeout is None else float(timeout)
     if backend == "auto":
-        from .robust import build_auto
+        from .repair import build_auto
 
         mesh, extra = build_auto(surfs, dom, opts, isolate, progress)
     elif backend == "tetgen":

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kdtree_kernels as _k
-from ._raytri import as_mesh, as_rays
+from ._kernels import kdtree as _k
+from ._kernels.raytri import as_mesh, as_rays
 
 #: Wald and Havran (2006), Section 3: cost of one traversal step and of one triangle test.
 TRAVERSAL_COST = 15.0
@@ -335,7 +335,7 @@ def nodes_visited_image(tree: KdTree, origins, directions, shape, colour=None, *
         raise ValueError(f"shape {shape} has {h * w} pixels but {len(origins)} rays were given")
     if colour is None:
         try:
-            from .colormap import cost_to_rgb as colour
+            from ..render.colormap import cost_to_rgb as colour
         except ImportError as exc:  # pragma: no cover - depends on the package build
             raise ValueError("deformtet.colormap is not available; pass colour=callable") from exc
     _, _, counters = tree.intersect(origins, directions, return_stats=True)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .scene import Scene, required_domain
-from .surfaces import InputError
+from ..mesh.surfaces import InputError
 
 REPORT_FRAME_KEYS = ("frame", "t", "deform_s", "deform_steps", "validate_s", "tet_render_s",
                      "kd_build_s", "kd_render_s", "embree_build_s", "embree_render_s",
@@ -90,7 +90,7 @@ def _check_camera_inside(mesh, scene: Scene, times) -> None:
 
 def build_scene_mesh(scene: Scene, *, progress: bool | None = None):
     """Tetrahedralize the domain the scene requires (cached). Returns (mesh, domain)."""
-    from .build import tetrahedralize
+    from ..mesh.build import tetrahedralize
 
     domain = required_domain(scene)
     mesh = tetrahedralize(scene.surfaces, domain=domain, progress=progress, **scene.build)
@@ -134,7 +134,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     -------
     AnimationResult
     """
-    from .render import render
+    from ..render.driver import render
 
     scene = scene.reduced(frames=frames, size=size)
     times = scene.times()
@@ -142,7 +142,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     frames_dir = out / "frames"
     have_embree = False
     if baselines and embree is not False:
-        from .embree import has_embree
+        from ..accel.embree import has_embree
 
         have_embree = has_embree()
         if embree and not have_embree:
@@ -198,7 +198,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         rec = {"frame": i, "t": t}
         if i == 0:
             rec.update(deform_s=0.0, deform_steps=0)
-            from .validate import validate
+            from ..exact.validate import validate
 
             rep = validate(cur)
             if not rep.ok:
@@ -233,7 +233,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         rec.update(kd_build_s=None, kd_render_s=None, embree_build_s=None, embree_render_s=None,
                    agreement=None, agreement_embree=None, kd_nodes_per_ray=None)
         if baselines:
-            from .kdtree import KdTree
+            from ..accel.kdtree import KdTree
 
             t_build = time.perf_counter()
             kd = KdTree.build(cur.points, cur.surface_faces)
@@ -248,7 +248,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
             if cost_images and getattr(kres, "cost", None) is not None:
                 _write_png(frames_dir / f"cost_kd_{i:04d}.png", kres.cost)
             if have_embree:
-                from .embree import EmbreeScene
+                from ..accel.embree import EmbreeScene
 
                 t_build = time.perf_counter()
                 es = EmbreeScene(cur.points, cur.surface_faces)
@@ -284,8 +284,8 @@ def _warm_up(mesh, scene, times, precision, baselines, have_embree):
     advection of a copy of the points, and the kd-tree's and Embree's builds and renders."""
     import fields
 
-    from .render import render
-    from .validate import validate
+    from ..render.driver import render
+    from ..exact.validate import validate
 
     t = float(times[0])
     render(mesh, scene.camera_at(t), light=scene.light_at(t), precision=precision)
@@ -295,12 +295,12 @@ def _warm_up(mesh, scene, times, precision, baselines, have_embree):
         fields.advect(scene.field, np.array(mesh.points, copy=True), t, t + dt, return_info=True)
     cam = scene.camera_at(t, 8, 8)
     if baselines:
-        from .kdtree import KdTree
+        from ..accel.kdtree import KdTree
 
         kd = KdTree.build(mesh.points, mesh.surface_faces)
         render(mesh, cam, light=scene.light_at(t), accelerator=kd)
         if have_embree:
-            from .embree import EmbreeScene
+            from ..accel.embree import EmbreeScene
 
             render(mesh, cam, light=scene.light_at(t),
                    accelerator=EmbreeScene(mesh.points, mesh.surface_faces))
@@ -310,7 +310,7 @@ def inversion_policy(scene, policy: str | None = None):
     """The :class:`deformtet.validate.InversionPolicy` an animation of ``scene`` applies (mode
     ``policy``, default ``scene.policy``; ``"rebuild"`` re-tetrahedralizes the deformed surfaces
     with ``scene.build``); the scene checks apply the same."""
-    from .validate import InversionPolicy
+    from ..exact.validate import InversionPolicy
 
     mode = policy or scene.policy
     return InversionPolicy(mode=mode, rebuild_fn=_rebuild_fn(scene) if mode == "rebuild" else None)
@@ -335,7 +335,7 @@ def advect_frame_fn(scene, timer=None):
 
 def _rebuild_fn(scene):
     def rebuild(mesh, t):
-        from .build import tetrahedralize
+        from ..mesh.build import tetrahedralize
 
         surf = mesh.surface()
         lo, hi = mesh.points.min(axis=0), mesh.points.max(axis=0)

@@ -42,7 +42,7 @@ from numba import prange
 from numba.core import types
 from numba.extending import intrinsic, overload
 
-from .predicates import _orient_filter_one
+from ...exact.predicates import _orient_filter_one
 
 
 # local vertices of the face opposite each local vertex, outward order (TetMesh.FACE_VERTS)

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from . import _packet_kernels as _pk
-from . import _walk_kernels as _k
+from ._kernels import packets as _pk
+from ._kernels import walk as _k
 
 #: Guard against cycles (only a tet inverted by rounding could create one).  A ray through a
 #: mesh of m well-shaped tets visits on the order of m**(1/3) of them.
@@ -163,7 +163,7 @@ class _Topology:
         ``mesh.surface_faces`` order times this sign, points away from that side), 0 when both
         are.  The components and sides are computed once per topology, the modes once per eye
         component."""
-        from . import _coverage_kernels as _ck
+        from ._kernels import coverage as _ck
 
         if self._sides is None:
             comp = np.empty(self.n_tets, np.int64)
@@ -529,7 +529,7 @@ def camera_coverage(points, faces, camera, precision="float64", modes=None):
         Points not finite or not of shape (m, 3), faces not (k, 3) indices into them, or
         ``modes`` not one per face.
     """
-    from ._raytri import as_mesh
+    from ._kernels.raytri import as_mesh
 
     precision = _check_precision(precision)
     P, F = as_mesh(points, faces)
@@ -546,7 +546,7 @@ def _camera_coverage(points, faces, camera, precision, modes=None, tile=0, prefi
     holding a marked pixel, as ``tiles_covered`` gives them: (mask, flags), or (None, None).
     chunks: the number of per-thread images ORed (default: the threads, at most
     ``COVERAGE_CHUNKS``; any number gives the same mask)."""
-    from . import _coverage_kernels as _ck
+    from ._kernels import coverage as _ck
 
     P = np.ascontiguousarray(points, dtype=np.float64)
     F = np.asarray(faces)
@@ -595,7 +595,7 @@ def tiles_covered(mask, height, width, tile):
     pixel of ``mask`` ((height * width,) uint8, row-major; ``camera_coverage``).  ``render``
     gets these flags from the coverage kernel itself (``_camera_coverage``); this is their
     reference, for tests and for row-major masks."""
-    from . import _coverage_kernels as _ck
+    from ._kernels import coverage as _ck
 
     out = np.zeros(-(-height // tile) * -(-width // tile), np.uint8)
     _ck._tiles_covered(np.ascontiguousarray(mask, np.uint8), int(height), int(width), int(tile),
@@ -713,7 +713,7 @@ def _pass_surfaces_at_origin(topo, pts, precision, r, origins, dirs, t_max, step
     triangle's plane are left alone (their hit, if any, is at t > 0).  Returns the number of
     continuations.
     """
-    from .predicates import orient_tets
+    from ..exact.predicates import orient_tets
 
     n_passed = 0
     lo, hi, _ = _k._bounds_absmax(pts)
@@ -825,7 +825,7 @@ class Float32Check:
 
 
 def _check_float32(topo, pts64, pts32) -> Float32Check:
-    from .predicates import SIGN_UNKNOWN, _resolve_unknown
+    from ..exact.predicates import SIGN_UNKNOWN, _resolve_unknown
 
     t0 = time.perf_counter()
     lo, hi, amax = _k._bounds_absmax(pts64)
@@ -847,7 +847,7 @@ def _check_float32(topo, pts64, pts32) -> Float32Check:
             f"{rounding_rel:.3g} of the domain diagonal {diag:.3g} (the float32 walk needs "
             f"<= {F32_MAX_ROUNDING_REL:.3g}: a domain within 16 diagonals of the origin)")
     if n_bad:
-        from .predicates import orient_tets
+        from ..exact.predicates import orient_tets
 
         bad = np.flatnonzero(codes != 1)
         s64, _, _ = orient_tets(pts64, np.ascontiguousarray(topo.rec[bad, :4]))

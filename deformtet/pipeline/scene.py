@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .surfaces import InputError, load_surfaces
+from ..mesh.surfaces import InputError, load_surfaces
 
 #: Domain padding: the required box is padded by this fraction of its diagonal on every side.
 DEFAULT_DOMAIN_PADDING = 0.1
@@ -117,7 +117,7 @@ class Scene:
 
     def camera_at(self, t: float, width: int | None = None, height: int | None = None):
         """The pinhole :class:`deformtet.Camera` at time t."""
-        from .camera import Camera
+        from ..render.camera import Camera
 
         eye, target = self.eye_target(t)
         return Camera(eye, target, fov_deg=self.fov_deg, width=width or self.width,

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _shade_kernels as _sk
-from . import trace as _trace
-from ._walk_kernels import ST_CAP, ST_LOST
+from . import _kernels as _sk
+from ..accel import tetwalk as _trace
+from ..accel._kernels.walk import ST_CAP, ST_LOST
 from .colormap import DEFAULT_COST_VMAX, cost_to_rgb
 
 #: Shadow-ray origins of the tet walk are moved inside the hit triangle so that no barycentric

@@ -68,9 +68,9 @@ class SceneRun:
         import fields
 
         from .animate import advect_frame_fn, build_scene_mesh, inversion_policy
-        from .kdtree import KdTree
-        from .render import render
-        from .validate import InvalidFrameError, InvertedMeshError, _field_name, validate
+        from ..accel.kdtree import KdTree
+        from ..render.driver import render
+        from ..exact.validate import InvalidFrameError, InvertedMeshError, _field_name, validate
 
         sc = self.scene
         name = sc.name

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .surfaces import InputError
+from ..mesh.surfaces import InputError
 
 COLOR_BY = ("labels", "quality", "volume_ratio")
 
 
 def _quality(mesh, points):
-    from .metrics import dihedral_angles
+    from ..mesh.metrics import dihedral_angles
 
     return dihedral_angles(points, mesh.tets).min(axis=1)
 

@@ -1,0 +1,1 @@
+"""numba kernels of the accelerators (private: flat arrays in, flat arrays out)."""
