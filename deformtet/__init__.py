@@ -1,7 +1,16 @@
 """deformtet: ray tracing deforming geometry through one constrained tetrahedralization.
 
 An implementation of Lagae and Dutre, "Accelerating Ray Tracing using Constrained
-Tetrahedralizations" (EGSR 2008), as a deforming-geometry animation pipeline.
+Tetrahedralizations" (EGSR 2008), as a deforming-geometry animation pipeline.  The rooms, in
+the order data flows through them (``docs/architecture.md``):
+
+- ``mesh``: surfaces in, one constrained quality tetrahedralization (``TetMesh``) out;
+- ``fields`` (a package of its own): divergence-free deformation fields and their advection;
+- ``exact``: exact predicates and the per-frame validity proof (``validate``);
+- ``accel``: ray tracers behind one interface (``TetWalk``, ``KdTree``, ``EmbreeBVH``,
+  ``BruteForce``);
+- ``render``: the camera and the one render driver for every accelerator;
+- ``pipeline``: scene scripts, the frame loop, the inversion policy, checks, CLI, viewer.
 """
 __version__ = "0.1.0"
 
@@ -9,26 +18,39 @@ from ._kernel_cache import check_kernel_cache as _check_kernel_cache  # noqa: E4
 
 _check_kernel_cache()  # numba's cache misses edits of a kernel's callees in other modules
 
+from .mesh.surfaces import InputError, data_path, load_surface  # noqa: E402
+from .mesh.tetmesh import FACE_VERTS, TetMesh, TetMeshError  # noqa: E402
 from .mesh.build import (BackendCrash, BackendError, default_domain, has_tetgen,  # noqa: E402
-                    tetrahedralize)
-from .pipeline.animate import animate, run_script  # noqa: E402
+                         tetrahedralize)
+from .exact.validate import (ValidationReport, Validator, first_zero_volume_time,  # noqa: E402
+                             validate)
+from .accel.base import Accelerator, Hits, TraversalCounters  # noqa: E402
+from .accel.bruteforce import BruteForce  # noqa: E402
+from .accel.embree import EmbreeBVH, has_embree  # noqa: E402
+from .accel.kdtree import KdTree  # noqa: E402
+from .accel.tetwalk import (TetWalk, TraceResult, WalkOptions, check_float32,  # noqa: E402
+                            intersect, locate)
 from .render.camera import Camera  # noqa: E402
 from .render.colormap import DEFAULT_COST_VMAX, cost_to_rgb  # noqa: E402
 from .render.driver import PointLight, RenderResult, render  # noqa: E402
-from .accel.tetwalk import TetWalk, TraceResult, intersect, locate  # noqa: E402
+from .pipeline.policy import (FrameStep, InvalidFrameError, InversionPolicy,  # noqa: E402
+                              InvertedMeshError, advance_frame)
 from .pipeline.scene import Orbit, Scene, load_scene_script, required_domain  # noqa: E402
-from .mesh.surfaces import InputError, data_path, load_surface  # noqa: E402
-from .mesh.tetmesh import FACE_VERTS, TetMesh, TetMeshError  # noqa: E402
-from .exact.validate import (FrameStep, InvalidFrameError, InversionPolicy,  # noqa: E402
-                       InvertedMeshError, ValidationReport, Validator, advance_frame,
-                       first_zero_volume_time, validate)
+from .pipeline.animate import animate, run_script  # noqa: E402
 
-__all__ = ["FACE_VERTS", "BackendCrash", "BackendError", "InputError", "TetMesh",
-           "TetMeshError", "__version__", "data_path", "default_domain", "has_tetgen",
-           "load_surface", "tetrahedralize", "FrameStep", "InvalidFrameError",
-           "InversionPolicy", "InvertedMeshError", "ValidationReport", "Validator",
-           "advance_frame", "first_zero_volume_time", "validate", "Orbit", "Scene",
-           "load_scene_script", "required_domain", "animate", "run_script", "Camera",
-           "RenderResult", "render", "TetWalk", "intersect", "locate", "DEFAULT_COST_VMAX",
-           "cost_to_rgb", "PointLight", "TraceResult"]
-
+__all__ = [
+    "__version__",
+    # mesh
+    "InputError", "data_path", "load_surface", "FACE_VERTS", "TetMesh", "TetMeshError",
+    "BackendCrash", "BackendError", "default_domain", "has_tetgen", "tetrahedralize",
+    # exact
+    "ValidationReport", "Validator", "first_zero_volume_time", "validate",
+    # accel
+    "Accelerator", "Hits", "TraversalCounters", "BruteForce", "EmbreeBVH", "has_embree",
+    "KdTree", "TetWalk", "TraceResult", "WalkOptions", "check_float32", "intersect", "locate",
+    # render
+    "Camera", "DEFAULT_COST_VMAX", "cost_to_rgb", "PointLight", "RenderResult", "render",
+    # pipeline
+    "FrameStep", "InvalidFrameError", "InversionPolicy", "InvertedMeshError", "advance_frame",
+    "Orbit", "Scene", "load_scene_script", "required_domain", "animate", "run_script",
+]

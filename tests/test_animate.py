@@ -136,11 +136,11 @@ def compiled():
 
 
 seen = {"new": {}}
-warm_up, save_state = an._warm_up, an._save_state
+warm_up, save_state = an._Methods.warm_up, an.save_state
 
 
-def spy_warm_up(*a, **k):
-    warm_up(*a, **k)
+def spy_warm_up(self, *a, **k):
+    warm_up(self, *a, **k)
     seen["base"] = compiled()
 
 
@@ -150,7 +150,7 @@ def spy_save_state(path, points, next_frame):
     save_state(path, points, next_frame)
 
 
-an._warm_up, an._save_state = spy_warm_up, spy_save_state
+an._Methods.warm_up, an.save_state = spy_warm_up, spy_save_state
 policy = sys.argv[2]
 # "stop": a twist that never inverts a tet; "rebuild": one strong enough that frames are
 # re-tetrahedralized (a new topology: new walk layout, cull masks and kd-tree inputs)

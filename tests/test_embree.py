@@ -6,7 +6,7 @@ import pytest
 import trimesh
 
 import deformtet.accel.embree as dembree
-from deformtet.accel._kernels.raytri import brute_force_intersect, ray_face_distance
+from deformtet.accel.bruteforce import brute_force_intersect, ray_face_distance
 from deformtet.accel.kdtree import KdTree
 
 DATA = Path(__file__).resolve().parents[1] / "deformtet" / "data"

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from deformtet.accel._kernels.raytri import brute_force_intersect, ray_face_distance
+from deformtet.accel.bruteforce import brute_force_intersect, ray_face_distance
 from deformtet.accel.kdtree import KdTree, TraversalCounters, nodes_visited_image
 
 DATA = Path(__file__).resolve().parents[1] / "deformtet" / "data"

@@ -5,7 +5,7 @@ import trimesh
 
 import deformtet as dt
 from deformtet import Camera, TetMesh, render
-from deformtet.accel._kernels.raytri import brute_force_intersect
+from deformtet.accel.bruteforce import brute_force_intersect
 from deformtet.accel.kdtree import KdTree
 from deformtet.accel.tetwalk import intersect, locate
 from tests.conftest import kuhn_grid

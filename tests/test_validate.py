@@ -6,16 +6,9 @@ import numpy as np
 import pytest
 
 from deformtet import TetMesh
-from deformtet.exact.validate import (
-    FrameStep,
-    InvalidFrameError,
-    InversionPolicy,
-    InvertedMeshError,
-    Validator,
-    advance_frame,
-    first_zero_volume_time,
-    validate,
-)
+from deformtet.exact.validate import Validator, first_zero_volume_time, validate
+from deformtet.pipeline.policy import (FrameStep, InvalidFrameError, InversionPolicy,
+                                       InvertedMeshError, advance_frame)
 
 from _meshes import kuhn_grid, tetgen_scene
 

@@ -1,17 +1,17 @@
-"""Embree (through embreex) over the same triangles and rays: the anchor.
+"""Embree (through embreex) over the same triangles and rays: the industry anchor.
 
 Optional: needs the ``embree`` extra (``pip install deformtet[embree]``, which installs embreex).
-This module always imports; using :class:`EmbreeScene` without embreex raises an ImportError that
-names the extra.
+This module always imports; building an :class:`EmbreeBVH` without embreex raises an
+ImportError that names the extra.
 
-embreex exposes no way to update the vertices of a committed scene, so rendering a deforming
-mesh with Embree means building a new scene every frame: :class:`EmbreeScene` is cheap to
-construct and its timings are split into mesh copy (to float32/int32), BVH build (forced by a
-first one-ray query, because Embree commits lazily) and trace.
+embreex exposes no way to update the vertices of a committed scene, so ``update`` builds a new
+scene every frame; its timings are split into the mesh copy (to float32/int32) and the BVH
+build (forced by a first one-ray query, because Embree commits lazily).
 
-Embree works in float32 and reports a float32 ``t``. :meth:`EmbreeScene.intersect` refines it by
-default: ``t`` is recomputed in float64 with the same watertight test the kd-tree and the tet
-walk use, on the face Embree reported, so depths can be compared to 1e-9 relative.
+Embree works in float32 and reports a float32 ``t``. :meth:`EmbreeBVH.intersect` refines it:
+``t`` is recomputed in float64 with the same watertight test the kd-tree and the tet walk use,
+on the face Embree reported, so depths can be compared to 1e-9 relative.  Shadow rays use
+Embree's own occlusion query (any hit, no refinement needed).
 """
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ._kernels.raytri import as_mesh, as_rays, ray_face_distance
+from .base import Accelerator, Hits, TraversalCounters
+from .bruteforce import as_mesh, as_rays, broadcast_origins, ray_face_distance
 
 try:  # soft import: the extra is optional
     from embreex import rtcore_scene as _rtcs
@@ -55,34 +56,59 @@ def _default_threads() -> int:
         return 1
 
 
-class EmbreeScene:
-    """An Embree BVH over ``vertices[faces]`` with the kd-tree's ``intersect`` interface.
+class EmbreeBVH(Accelerator):
+    """An Embree BVH over a TetMesh's constrained triangles.
 
     Parameters
     ----------
-    vertices : (n, 3) float64
-    faces : (f, 3) int
-        Face ``i`` is the index reported by :meth:`intersect`.
+    mesh : TetMesh
+        Its ``surface_faces`` over the current ``points``; face ``i`` is the index reported.
     robust : bool
         Build with Embree's robust flag (``RTC_SCENE_FLAG_ROBUST``: watertight traversal and
         triangle tests, somewhat slower); on by default so that comparisons are fair.
+    refine : bool
+        Recompute ``t`` in float64 on the reported face (see the module docstring).
+    n_threads : int, optional
+        Trace with this many threads (chunks of rays; embreex releases the GIL). Default: the
+        numba thread count, so ``numba.set_num_threads`` controls every backend alike.
 
     Attributes
     ----------
     timings : dict
-        ``copy`` (seconds to make the float32/int32 copies), ``build`` (scene creation and the
-        commit forced by a first query), and after each :meth:`intersect` call ``trace``
-        (Embree's query, with the float32 copy of the rays) and ``refine`` (the float64
-        re-evaluation of ``t``).
+        ``update`` (copy and build), ``copy`` (seconds to make the float32/int32 copies),
+        ``build`` (scene creation and the commit forced by a first query), and after each
+        :meth:`intersect` call ``trace`` (Embree's query, with the float32 copy of the rays)
+        and ``refine`` (the float64 re-evaluation of ``t``).
     """
 
-    def __init__(self, vertices, faces, *, robust: bool = True):
+    name = "embree"
+
+    def __init__(self, mesh, *, robust: bool = True, refine: bool = True,
+                 n_threads: int | None = None):
         _require_embree()
-        v, f = as_mesh(vertices, faces)
+        super().__init__(mesh)
+        self.robust = bool(robust)
+        self.refine = bool(refine)
+        if n_threads is not None and int(n_threads) < 1:
+            raise ValueError(f"n_threads must be >= 1, got {n_threads}")
+        self.n_threads = n_threads
+        self.update(mesh)
+
+    @classmethod
+    def from_triangles(cls, vertices, faces, **options) -> "EmbreeBVH":
+        """An Embree BVH over the triangles ``vertices[faces]`` (no TetMesh)."""
+        from .kdtree import _Triangles
+
+        return cls(_Triangles(vertices, faces), **options)
+
+    def update(self, mesh) -> None:
+        """Build a new Embree scene over ``mesh``'s current triangles (embreex cannot move the
+        vertices of a committed scene)."""
+        t0 = time.perf_counter()
+        self.mesh = mesh
+        v, f = as_mesh(mesh.points, mesh.surface_faces)
         self.vertices = v
         self.faces = f
-        self.robust = bool(robust)
-        t0 = time.perf_counter()
         v32 = np.ascontiguousarray(v, dtype=np.float32)
         f32 = np.ascontiguousarray(f, dtype=np.int32)
         t1 = time.perf_counter()
@@ -96,10 +122,9 @@ class EmbreeScene:
         t2 = time.perf_counter()
         self._v32 = v32
         self._f32 = f32
-        self.timings = {"copy": t1 - t0, "build": t2 - t1}
         self._bounds = None
+        self.timings.update(copy=t1 - t0, build=t2 - t1, update=t2 - t0)
 
-    @property
     def bounds(self) -> np.ndarray:
         """(2, 3) float64: min and max corner of the triangles' bounding box."""
         if self._bounds is None:
@@ -110,82 +135,76 @@ class EmbreeScene:
                 self._bounds = np.zeros((2, 3))
         return self._bounds.copy()
 
-    def _run(self, o32, d32, tm32):
-        res = self._scene.run(o32, d32, dists=tm32, output=1)
-        return res["primID"], res["tfar"]
+    def _threads(self, n) -> int:
+        threads = _default_threads() if self.n_threads is None else int(self.n_threads)
+        return max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
 
-    def intersect(self, origins, directions, t_max=None, *, refine: bool = True,
-                  n_threads: int | None = None, return_stats: bool = False):
-        """Closest hit of every ray.
+    def _run(self, o32, d32, tm32, query):
+        """embreex's query in chunks on the threads: (primID, tfar) for "INTERSECT", the
+        occluded ids (0 occluded, -1 free) for "OCCLUDED"."""
+        n = len(o32)
 
-        Parameters
-        ----------
-        origins : (r, 3) float64
-        directions : (r, 3) float64, unit
-        t_max : None, float or (r,) float64
-            Only hits with ``t <= t_max`` count (``None``: unbounded); Embree's bound is
-            inclusive and in float32.
-        refine : bool
-            Recompute ``t`` in float64 on the reported face (watertight test; the distance to the
-            face's plane where the float64 test puts the point just outside the face).
-        n_threads : int, optional
-            Trace with this many threads (chunks of rays; embreex releases the GIL). Default: the
-            numba thread count, so ``numba.set_num_threads`` controls all backends alike.
-        return_stats : bool
-            Also return a :class:`deformtet.kdtree.TraversalCounters`, for interface parity with
-            the kd-tree: Embree does not report its traversal, so both counters are ``-1``.
+        def one(ab):
+            a, b = ab
+            if query == "OCCLUDED":
+                return self._scene.run(o32[a:b], d32[a:b], dists=tm32[a:b], query="OCCLUDED")
+            res = self._scene.run(o32[a:b], d32[a:b], dists=tm32[a:b], output=1)
+            return res["primID"], res["tfar"]
+
+        threads = self._threads(n)
+        if threads == 1:
+            return one((0, n))
+        bounds = np.linspace(0, n, threads + 1).astype(int)
+        with ThreadPoolExecutor(threads) as ex:
+            parts = list(ex.map(one, zip(bounds[:-1], bounds[1:])))
+        if query == "OCCLUDED":
+            return np.concatenate(parts)
+        return np.concatenate([p for p, _ in parts]), np.concatenate([t for _, t in parts])
+
+    def _rays32(self, origins, directions, t_max):
+        o, d, tm = as_rays(*broadcast_origins(origins, directions), t_max)
+        return o, d, (np.ascontiguousarray(o, dtype=np.float32),
+                      np.ascontiguousarray(d, dtype=np.float32),
+                      np.minimum(tm, _EMBREE_MISS_T).astype(np.float32))
+
+    def intersect(self, origins, directions, t_max=None) -> Hits:
+        """Closest hit of every ray; Embree's bound is inclusive (``t <= t_max``) and in
+        float32.
 
         Returns
         -------
-        t : (r,) float64
-            Distance to the closest hit, ``inf`` for a miss.
-        face : (r,) int64
-            Index into ``faces`` of the hit triangle, ``-1`` for a miss.
-        counters : TraversalCounters
-            Only with ``return_stats=True`` (all ``-1``: not available from Embree).
+        Hits
+            ``cost`` None: Embree does not report its traversal.
         """
-        o, d, tm = as_rays(origins, directions, t_max)
-        t, face = self._intersect(o, d, tm, refine, n_threads)
-        if return_stats:
-            from .kdtree import TraversalCounters
-            unknown = np.full(len(o), -1, dtype=np.int32)
-            return t, face, TraversalCounters(unknown, unknown.copy())
-        return t, face
-
-    def _intersect(self, o, d, tm, refine, n_threads):
+        t0 = time.perf_counter()  # the trace time includes the float32 copy of the rays
+        o, d, rays32 = self._rays32(origins, directions, t_max)
         n = len(o)
         if n == 0 or len(self.faces) == 0:
-            self.timings["trace"] = 0.0
-            self.timings["refine"] = 0.0
-            return np.full(n, np.inf), np.full(n, -1, dtype=np.int64)
-        threads = _default_threads() if n_threads is None else int(n_threads)
-        threads = max(1, min(threads, n // _MIN_RAYS_PER_THREAD))
-        t0 = time.perf_counter()  # the trace time includes the float32 copy of the rays
-        o32 = np.ascontiguousarray(o, dtype=np.float32)
-        d32 = np.ascontiguousarray(d, dtype=np.float32)
-        tm32 = np.minimum(tm, _EMBREE_MISS_T).astype(np.float32)
-        if threads == 1:
-            prim, tfar = self._run(o32, d32, tm32)
-        else:
-            bounds = np.linspace(0, n, threads + 1).astype(int)
-            with ThreadPoolExecutor(threads) as ex:
-                parts = list(ex.map(lambda ab: self._run(o32[ab[0]:ab[1]], d32[ab[0]:ab[1]],
-                                                         tm32[ab[0]:ab[1]]),
-                                    zip(bounds[:-1], bounds[1:])))
-            prim = np.concatenate([p for p, _ in parts])
-            tfar = np.concatenate([t for _, t in parts])
+            self.timings.update(trace=0.0, refine=0.0)
+            return Hits(t=np.full(n, np.inf), face=np.full(n, -1, dtype=np.int64), cost=None,
+                        counters=TraversalCounters(rays=n, precision_used="float32"))
+        prim, tfar = self._run(*rays32, "INTERSECT")
         t1 = time.perf_counter()
         face = prim.astype(np.int64)
         face[face < 0] = -1
         hit = face >= 0
-        if refine:
+        if self.refine:
             t, _ = ray_face_distance(self.vertices, self.faces, o, d, face)
         else:
             t = np.where(hit, tfar.astype(np.float64), np.inf)
         t[~hit] = np.inf
-        self.timings["trace"] = t1 - t0
-        self.timings["refine"] = time.perf_counter() - t1
-        return t, face
+        t2 = time.perf_counter()
+        self.timings.update(trace=t1 - t0, refine=t2 - t1)
+        return Hits(t=t, face=face, cost=None,
+                    counters=TraversalCounters(rays=n, precision_used="float32",
+                                               seconds=t2 - t0))
+
+    def occluded(self, origins, directions, t_max) -> np.ndarray:
+        """Whether each ray hits anything with ``t <= t_max`` (Embree's any-hit query)."""
+        o, _, rays32 = self._rays32(origins, directions, t_max)
+        if len(o) == 0 or len(self.faces) == 0:
+            return np.zeros(len(o), dtype=bool)
+        return self._run(*rays32, "OCCLUDED") >= 0
 
     def __repr__(self) -> str:
-        return f"EmbreeScene({len(self.faces)} triangles, robust={self.robust})"
+        return f"EmbreeBVH({len(self.faces)} triangles, robust={self.robust})"

@@ -4,14 +4,17 @@ A kd-tree built with the surface area heuristic as in Wald and Havran, "On build
 kd-trees for ray tracing, and on doing that in O(N log N)" (IEEE RT 2006), with their constants
 K_T = 15, K_I = 20 and an empty-space factor of 0.8, traversed with the standard single-ray
 stack algorithm and intersected with the watertight ray/triangle test of Woop, Benthin and Wald
-(JCGT 2013). It takes the same triangles and rays as the tet walk and returns the same
-``(t, face)`` arrays, so the renderers can be compared pixel by pixel.
+(JCGT 2013). It sits behind the accelerator interface (``accel.base``): built from a TetMesh's
+constrained triangles, rebuilt by ``update`` for each new frame, and it returns the same
+:class:`~deformtet.accel.base.Hits` as the tet walk, so the renderers can be compared pixel
+by pixel.
 
 Example
 -------
->>> tree = KdTree.build(mesh.vertices, mesh.faces)            # doctest: +SKIP
->>> t, face = tree.intersect(origins, directions)             # doctest: +SKIP
->>> t, face, counters = tree.intersect(origins, directions, return_stats=True)  # doctest: +SKIP
+>>> tree = KdTree(mesh)                                    # doctest: +SKIP
+>>> hits = tree.intersect(origins, directions)             # doctest: +SKIP
+>>> hits.t, hits.face, hits.cost                           # doctest: +SKIP
+>>> tree.update(mesh.with_points(new_points))              # a rebuild  # doctest: +SKIP
 """
 from __future__ import annotations
 
@@ -23,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._kernels import kdtree as _k
-from ._kernels.raytri import as_mesh, as_rays
+from .base import Accelerator, Hits, TraversalCounters
+from .bruteforce import as_mesh, as_rays, broadcast_origins
 
 #: Wald and Havran (2006), Section 3: cost of one traversal step and of one triangle test.
 TRAVERSAL_COST = 15.0
@@ -116,30 +120,6 @@ class KdTreeStats:
         return self.n_references / max(self.n_triangles, 1)
 
 
-@dataclass(frozen=True)
-class TraversalCounters:
-    """Per-ray counters of one ``intersect`` call.
-
-    Attributes
-    ----------
-    nodes : (r,) int32
-        kd-tree nodes visited (interior and leaves; 0 when the ray misses the root box).
-    tri_tests : (r,) int32
-        Ray/triangle tests performed (a triangle in several leaves is counted each time).
-    """
-
-    nodes: np.ndarray
-    tri_tests: np.ndarray
-
-    @property
-    def mean_nodes(self) -> float:
-        return float(self.nodes.mean()) if self.nodes.size else 0.0
-
-    @property
-    def mean_tri_tests(self) -> float:
-        return float(self.tri_tests.mean()) if self.tri_tests.size else 0.0
-
-
 def default_depth_limit(n_triangles: int) -> int:
     """The depth guard of the builders: ``round(8 + 1.3 log2 N)``, at most 60 (as pbrt's).
 
@@ -149,68 +129,67 @@ def default_depth_limit(n_triangles: int) -> int:
     return int(min(60, round(8 + 1.3 * math.log2(max(n_triangles, 1)))))
 
 
-class KdTree:
-    """A SAH kd-tree over a triangle mesh (flat arrays, depth-first node order).
+class _Triangles:
+    """A bare triangle mesh in the shape the accelerators read from a TetMesh."""
 
-    Build with :meth:`KdTree.build`; the constructor is internal.
+    def __init__(self, vertices, faces):
+        self.points, self.surface_faces = as_mesh(vertices, faces)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        if len(self.surface_faces) == 0:
+            return np.zeros((2, 3))
+        used = self.points[np.unique(self.surface_faces)]
+        return np.stack([used.min(axis=0), used.max(axis=0)])
+
+    def __repr__(self) -> str:
+        return f"{len(self.surface_faces)} triangles"
+
+
+class KdTree(Accelerator):
+    """A SAH kd-tree over a TetMesh's constrained triangles (flat arrays, depth-first nodes).
+
+    Parameters
+    ----------
+    mesh : TetMesh
+        Its ``surface_faces`` over the current ``points``; face ``i`` is the index reported.
+    method : {"sah", "binned"}
+        ``"sah"``: the exact O(N log N) event-sweep builder of Wald and Havran (2006), every
+        candidate plane evaluated. ``"binned"``: ``n_bins`` equal bins per axis for nodes
+        with more than ``exact_below`` triangles (faster, slightly worse trees), the exact
+        sweep below.
+    clip : bool
+        Clip straddling triangles to the child voxels ("perfect splits") instead of using
+        their bounding boxes.
+    n_bins, exact_below : int
+        Binned builder only.
+    max_depth : int, optional
+        Depth guard; default :func:`default_depth_limit`.
+    traversal_cost, intersection_cost, empty_space_factor : float
+        SAH constants (default 15, 20, 0.8 as in Wald and Havran 2006).
+    n_threads : int, optional
+        Build threads (default: the numba thread count). With more than one, the top of the
+        tree is built serially until the nodes hold at most ``max(2048, f / (8 n_threads))``
+        triangles; those subtrees are then built concurrently and stitched in. The tree is
+        the same as the serial one (only the order of triangles inside a leaf may differ).
+
+    Attributes
+    ----------
+    stats : KdTreeStats
+        Size and quality of the current tree.
+    timings : dict
+        ``update``: seconds of the last build (the constructor's or :meth:`update`'s).
     """
 
-    def __init__(self, vertices, faces, tri_verts, split, info, count, nodes, leaf_tris, lo, hi,
-                 stats: KdTreeStats):
-        self.vertices = vertices
-        self.faces = faces
-        self._tv = tri_verts
-        self._split = split
-        self._info = info
-        self._count = count
-        self._leaf_tris = leaf_tris
-        self._nodes = nodes
-        self._nodes_f = nodes.view(np.float64)
-        self._lo = lo
-        self._hi = hi
-        self.stats = stats
-        diag = float(np.linalg.norm(hi - lo)) if len(faces) else 0.0
-        self._eps = TRAVERSAL_EPS_REL_DIAG * diag
+    name = "kd-tree"
 
-    # ------------------------------------------------------------------------------------------
-    @classmethod
-    def build(cls, vertices, faces, *, method: str = "sah", clip: bool = True,
-              n_bins: int = 32, exact_below: int = 64, max_depth: int | None = None,
-              traversal_cost: float = TRAVERSAL_COST,
-              intersection_cost: float = INTERSECTION_COST,
-              empty_space_factor: float = EMPTY_SPACE_FACTOR,
-              n_threads: int | None = None) -> "KdTree":
-        """Build a kd-tree over the triangles ``vertices[faces]``.
-
-        Parameters
-        ----------
-        vertices : (n, 3) float64
-        faces : (f, 3) int
-            Face ``i`` is the index reported by :meth:`intersect`.
-        method : {"sah", "binned"}
-            ``"sah"``: the exact O(N log N) event-sweep builder of Wald and Havran (2006), every
-            candidate plane evaluated. ``"binned"``: ``n_bins`` equal bins per axis for nodes
-            with more than ``exact_below`` triangles (faster, slightly worse trees), the exact
-            sweep below.
-        clip : bool
-            Clip straddling triangles to the child voxels ("perfect splits") instead of using
-            their bounding boxes.
-        n_bins, exact_below : int
-            Binned builder only.
-        max_depth : int, optional
-            Depth guard; default :func:`default_depth_limit`.
-        traversal_cost, intersection_cost, empty_space_factor : float
-            SAH constants (default 15, 20, 0.8 as in Wald and Havran 2006).
-        n_threads : int, optional
-            Build threads (default: the numba thread count). With more than one, the top of the
-            tree is built serially until the nodes hold at most ``max(2048, f / (8 n_threads))``
-            triangles; those subtrees are then built concurrently and stitched in. The tree is
-            the same as the serial one (only the order of triangles inside a leaf may differ).
-
-        Returns
-        -------
-        KdTree
-        """
+    def __init__(self, mesh, *, method: str = "sah", clip: bool = True, n_bins: int = 32,
+                 exact_below: int = 64, max_depth: int | None = None,
+                 traversal_cost: float = TRAVERSAL_COST,
+                 intersection_cost: float = INTERSECTION_COST,
+                 empty_space_factor: float = EMPTY_SPACE_FACTOR,
+                 n_threads: int | None = None):
+        super().__init__(mesh)
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
         if n_bins < 2:
@@ -220,50 +199,80 @@ class KdTree:
         if not (traversal_cost > 0 and intersection_cost > 0 and 0 < empty_space_factor <= 1):
             raise ValueError("need traversal_cost > 0, intersection_cost > 0 and "
                              "0 < empty_space_factor <= 1")
+        if max_depth is not None and not 0 <= int(max_depth) <= 200:
+            raise ValueError(f"max_depth must be in 0..200, got {max_depth}")
+        if n_threads is not None and int(n_threads) < 1:
+            raise ValueError(f"n_threads must be >= 1, got {n_threads}")
+        self.options = dict(method=method, clip=bool(clip), n_bins=int(n_bins),
+                            exact_below=int(exact_below), max_depth=max_depth,
+                            traversal_cost=float(traversal_cost),
+                            intersection_cost=float(intersection_cost),
+                            empty_space_factor=float(empty_space_factor), n_threads=n_threads)
+        self.update(mesh)
+
+    @classmethod
+    def from_triangles(cls, vertices, faces, **options) -> "KdTree":
+        """A kd-tree over the triangles ``vertices[faces]`` (no TetMesh), with the options of
+        the constructor.
+
+        Parameters
+        ----------
+        vertices : (n, 3) float64
+        faces : (f, 3) int
+            Face ``i`` is the index reported by :meth:`intersect`.
+        """
+        return cls(_Triangles(vertices, faces), **options)
+
+    # ------------------------------------------------------------------ build
+    def update(self, mesh) -> None:
+        """Rebuild the tree over ``mesh``'s current triangles (the per-frame rebuild of the seed
+        paper's baseline)."""
         t0 = time.perf_counter()
-        v, f = as_mesh(vertices, faces)
+        self.mesh = mesh
+        v, f = as_mesh(mesh.points, mesh.surface_faces)
         if len(f) >= 2**31 - 1:
             raise ValueError("more than 2**31 - 2 triangles; split the mesh")
-        depth_limit = default_depth_limit(len(f)) if max_depth is None else int(max_depth)
-        if not 0 <= depth_limit <= 200:
-            raise ValueError(f"max_depth must be in 0..200, got {max_depth}")
+        o = self.options
+        depth_limit = (default_depth_limit(len(f)) if o["max_depth"] is None
+                       else int(o["max_depth"]))
         tv = np.ascontiguousarray(v[f].reshape(len(f), 9))
         if len(f):
             diag = float(np.linalg.norm(tv.reshape(-1, 3).max(0) - tv.reshape(-1, 3).min(0)))
         else:
             diag = 0.0
-        eps = CLIP_EPS_REL_DIAG * diag
-        threads = _default_threads() if n_threads is None else int(n_threads)
-        if threads < 1:
-            raise ValueError(f"n_threads must be >= 1, got {n_threads}")
-        consts = (bool(clip), float(traversal_cost), float(intersection_cost),
-                  float(empty_space_factor), depth_limit, eps)
-        if method == "sah":
+        threads = _default_threads() if o["n_threads"] is None else int(o["n_threads"])
+        consts = (o["clip"], o["traversal_cost"], o["intersection_cost"],
+                  o["empty_space_factor"], depth_limit, CLIP_EPS_REL_DIAG * diag)
+        if o["method"] == "sah":
             extra = ()
             core = _k._sweep_core
         else:
-            extra = (int(n_bins), int(exact_below))
+            extra = (o["n_bins"], o["exact_below"])
             core = _k._binned_core
         cutoff = max(_MIN_TASK_TRIANGLES, len(f) // (8 * threads))
         if threads == 1 or len(f) <= 2 * cutoff:
-            if method == "sah":
+            if o["method"] == "sah":
                 out = _k._build_sweep(tv, *consts)
             else:
                 out = _k._build_binned(tv, *consts, *extra)
         else:
             out = _build_parallel(tv, core, consts, extra, cutoff, threads)
         split, info, count, leaf_tris, lo, hi, st = out
-        nodes = _k.pack_nodes(split, info, count)
+        self.vertices, self.faces, self._tv = v, f, tv
+        self._split, self._info, self._count, self._leaf_tris = split, info, count, leaf_tris
+        self._nodes = _k.pack_nodes(split, info, count)
+        self._nodes_f = self._nodes.view(np.float64)
+        self._lo, self._hi = lo, hi
+        self._eps = TRAVERSAL_EPS_REL_DIAG * diag
         seconds = time.perf_counter() - t0
-        stats = KdTreeStats(
+        self.stats = KdTreeStats(
             n_triangles=len(f), n_nodes=int(st[0]), n_leaves=int(st[1]),
             n_empty_leaves=int(st[2]), n_references=int(st[3]), max_depth=int(st[4]),
             depth_limit=depth_limit, n_depth_limited=int(st[6]), sah_cost=float(st[5]),
-            work=int(st[7]), build_seconds=seconds, method=method, clip=bool(clip))
-        return cls(v, f, tv, split, info, count, nodes, leaf_tris, lo, hi, stats)
+            work=int(st[7]), build_seconds=seconds, method=o["method"], clip=o["clip"])
+        self.timings["update"] = seconds
 
-    # ------------------------------------------------------------------------------------------
-    @property
+    # ------------------------------------------------------------------ queries
     def bounds(self) -> np.ndarray:
         """(2, 3) float64: min and max corner of the triangles' bounding box."""
         return np.stack([self._lo, self._hi])
@@ -272,38 +281,31 @@ class KdTree:
     def n_nodes(self) -> int:
         return len(self._info)
 
-    def intersect(self, origins, directions, t_max=None, *, return_stats: bool = False):
-        """Closest hit of every ray.
+    def _reports_cost(self) -> bool:
+        return True
 
-        Parameters
-        ----------
-        origins : (r, 3) float64
-        directions : (r, 3) float64, unit
-        t_max : None, float or (r,) float64
-            Only hits with ``0 < t < t_max`` count (``None``: unbounded).
-        return_stats : bool
-            Also return the per-ray :class:`TraversalCounters`.
+    def intersect(self, origins, directions, t_max=None) -> Hits:
+        """Closest hit of every ray with ``0 < t < t_max``.
 
         Returns
         -------
-        t : (r,) float64
-            Distance to the closest hit, ``inf`` for a miss.
-        face : (r,) int64
-            Index into ``faces`` of the hit triangle, ``-1`` for a miss.
-        counters : TraversalCounters
-            Only with ``return_stats=True``.
+        Hits
+            ``cost``: kd-tree nodes visited per ray (interior and leaves; 0 when the ray misses
+            the root box); ``counters.tri_tests``: ray/triangle tests per ray (a triangle in
+            several leaves counted each time).
         """
-        o, d, tm = as_rays(origins, directions, t_max)
+        o, d, tm = as_rays(*broadcast_origins(origins, directions), t_max)
         n = len(o)
         t = np.empty(n)
         face = np.empty(n, dtype=np.int64)
         nodes = np.empty(n, dtype=np.int32)
         tests = np.empty(n, dtype=np.int32)
+        t0 = time.perf_counter()
         _k._trace(self._nodes, self._nodes_f, self._leaf_tris, self._tv, self._lo, self._hi,
                   self._eps, self.stats.max_depth + 2, o, d, tm, t, face, nodes, tests)
-        if return_stats:
-            return t, face, TraversalCounters(nodes, tests)
-        return t, face
+        return Hits(t=t, face=face, cost=nodes,
+                    counters=TraversalCounters(rays=n, steps=int(nodes.sum()), tri_tests=tests,
+                                               seconds=time.perf_counter() - t0))
 
     def __repr__(self) -> str:
         s = self.stats
@@ -320,10 +322,9 @@ def nodes_visited_image(tree: KdTree, origins, directions, shape, colour=None, *
     origins, directions : (h * w, 3) float64
         Rays in row-major pixel order (as a camera produces them).
     shape : (h, w)
-    colour : callable, optional
-        ``colour(cost (h, w) int32, **colour_kwargs) -> (h, w, 3) uint8``. Default
-        ``deformtet.colormap.cost_to_rgb``, so the image uses the same scale as the tet walk's
-        tets-visited image.
+    colour : callable
+        ``colour(cost (h, w) int32, **colour_kwargs) -> (h, w, 3) uint8``, e.g.
+        ``deformtet.render.colormap.cost_to_rgb`` (the scale of the tet walk's cost image).
 
     Returns
     -------
@@ -334,10 +335,6 @@ def nodes_visited_image(tree: KdTree, origins, directions, shape, colour=None, *
     if h * w != len(origins):
         raise ValueError(f"shape {shape} has {h * w} pixels but {len(origins)} rays were given")
     if colour is None:
-        try:
-            from ..render.colormap import cost_to_rgb as colour
-        except ImportError as exc:  # pragma: no cover - depends on the package build
-            raise ValueError("deformtet.colormap is not available; pass colour=callable") from exc
-    _, _, counters = tree.intersect(origins, directions, return_stats=True)
-    nodes = counters.nodes.reshape(h, w)
+        raise ValueError("pass colour=, e.g. deformtet.render.colormap.cost_to_rgb")
+    nodes = tree.intersect(origins, directions).cost.reshape(h, w)
     return colour(nodes, **colour_kwargs), nodes

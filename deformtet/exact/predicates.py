@@ -109,6 +109,12 @@ def _orient_filter_one(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     return det, SIGN_UNKNOWN
 
 
+#: The filter stage for one tet, for numba kernels elsewhere in the package (the walk's point
+#: location and its float32 check): ``orient_filter_one(ax, ..., dz) -> (det, code)``, code +1 /
+#: -1 certified, 2 exactly zero, 0 undecided (then :func:`orient_tets` decides exactly).
+orient_filter_one = _orient_filter_one
+
+
 @nb.njit(cache=True, nogil=True)
 def _orient_filter_tets(points, tets, dets, signs):
     """Filtered orientation of every tet (serial). signs: +1, -1 certified; 2 exactly zero;

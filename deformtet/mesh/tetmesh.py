@@ -153,6 +153,9 @@ class TetMesh:
                      "surface_faces", "surface_ids"):
             getattr(self, name).setflags(write=False)
         self._points32 = None
+        # data derived from the topology and the rest points only (the walk's layout, the
+        # validator's rest volumes), shared with every frame made by with_points
+        self._topology_cache = {}
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -305,9 +308,23 @@ class TetMesh:
         points = np.asarray(points, dtype=np.float64)
         if points.shape != self.points.shape:
             raise TetMeshError(f"points must have shape {self.points.shape}, got {points.shape}")
-        return TetMesh(points, self.tets, self.neighbors, self.constrained, self.labels,
-                       self.tri_of_face, self.surface_faces, self.surface_ids, self.stats,
-                       rest_points=self.rest_points)
+        new = TetMesh(points, self.tets, self.neighbors, self.constrained, self.labels,
+                      self.tri_of_face, self.surface_faces, self.surface_ids, self.stats,
+                      rest_points=self.rest_points)
+        new._topology_cache = self._topology_cache
+        return new
+
+    def topology_cache(self, key: str, build):
+        """``build(self)``, computed once per topology and cached under ``key``.
+
+        For data that depends on the topology and the rest points only (never on the current
+        ``points``): every frame made by :meth:`with_points` shares the cache, so such data is
+        built once per tetrahedralization, not per frame.
+        """
+        cache = self._topology_cache
+        if key not in cache:
+            cache[key] = build(self)
+        return cache[key]
 
     def surface(self):
         """The constrained triangles over the CURRENT points, as a ``trimesh.Trimesh``.
@@ -317,12 +334,6 @@ class TetMesh:
         import trimesh
 
         return trimesh.Trimesh(self.points, self.surface_faces, process=False, validate=False)
-
-    def intersect(self, origins, directions, **kwargs):
-        """Trace rays by the tet walk: ``(t, face, steps)``; see :func:`deformtet.trace.intersect`."""
-        from ..accel.tetwalk import intersect
-
-        return intersect(self, origins, directions, **kwargs)
 
     def volumes(self, points: np.ndarray | None = None) -> np.ndarray:
         """Signed volume of every tet at ``points`` (default: current), (m,) float64."""

@@ -65,28 +65,31 @@ class SceneRun:
                                                    message=f"not run: {msg}"))
 
     def _run(self):
-        import fields
+        built = self._build()
+        if built is None:
+            return
+        mesh, lo, hi = built
+        frames = self._frames(mesh, lo, hi)
+        if frames is None:
+            return
+        self._reversible(mesh, lo, hi, *frames)
 
-        from .animate import advect_frame_fn, build_scene_mesh, inversion_policy
-        from ..accel.kdtree import KdTree
-        from ..render.driver import render
-        from ..exact.validate import InvalidFrameError, InvertedMeshError, _field_name, validate
+    def _build(self):
+        """The ``build`` check: (mesh, domain lo, hi), or None when it failed."""
+        from .animate import build_scene_mesh
 
         sc = self.scene
         name = sc.name
-        times = sc.times()
-        # ---- build and domain
         t_start = time.perf_counter()
         try:
-            mesh, domain = build_scene_mesh(sc, progress=False)
+            mesh, _ = build_scene_mesh(sc, progress=False)
         except Exception as exc:  # noqa: BLE001 - reported as the failed check
             self.results["build"] = CheckResult(
                 name, "build", False, message=f"scene {name!r}: the build failed: {exc}")
             self._fail_rest("build", "the build failed")
-            return
+            return None
         lo, hi = mesh.points.min(axis=0), mesh.points.max(axis=0)
-        events, in_anim, rendered = _frame_events(np.asarray(self.animation_times, np.float64),
-                                                  times)
+        events, _, _ = _frame_events(np.asarray(self.animation_times, np.float64), sc.times())
         problems = []
         for t in events:
             eye, _ = sc.eye_target(t)
@@ -102,29 +105,38 @@ class SceneRun:
                      "backend": mesh.stats.get("backend")})
         if problems:
             self._fail_rest("build", "the camera leaves the domain")
-            return
-        # ---- frames
-        # every frame of the animation is validated, the check frames are also rendered (a
-        # field may invert tets between check frames and undo it by t1); the mesh follows the
-        # animation's own frames under its inversion policy, and a check time between two of
-        # them is advanced from the frame before it
+            return None
+        return mesh, lo, hi
+
+    def _frames(self, mesh, lo, hi):
+        """The ``frames_valid`` and ``walk_matches_kdtree`` checks: every animation frame
+        validated (the mesh follows the animation's own frames under its inversion policy; a
+        check time between two of them is advanced from the frame before it), the check frames
+        also rendered by the walk and by a kd-tree rebuilt from the same triangles.  Returns
+        (last animation mesh, its time, surface vertex ids, policy) or None when a frame
+        failed."""
+        from ..accel.kdtree import KdTree
+        from ..render.driver import render
+        from .animate import advect_frame_fn, inversion_policy
+        from .policy import InvalidFrameError, InvertedMeshError
+
+        sc = self.scene
+        events, in_anim, rendered = _frame_events(np.asarray(self.animation_times, np.float64),
+                                                  sc.times())
         surf_idx = np.unique(mesh.surface_faces)
-        min_ratio, min_sj, worst_agree, lost, cap = np.inf, np.inf, 1.0, 0, 0
-        bad_frame = None
-        agree_fail = None
-        d_lo, d_hi = lo, hi
+        st = _FrameStats()
         pol = inversion_policy(sc)  # the animation's frames
         pol_extra = inversion_policy(sc)  # check times between them (counted apart)
         advect_fn = advect_frame_fn(sc)
-        anim_mesh, anim_t, n_valid, n_rendered = mesh, events[0], 0, 0
-        anim_surf = surf_idx  # the surfaces' vertices in anim_mesh (a rebuild renumbers them)
+        anim_mesh, anim_t, anim_surf = mesh, events[0], surf_idx
         n_anim = len(self.animation_times)
+        kd = None
         for k, t in enumerate(events):
             where = (f"frame {in_anim[k]} of {n_anim}" if in_anim[k] >= 0
                      else f"check time {t:.6g}")
             try:
                 if t == anim_t:
-                    cur, rep, cur_surf = anim_mesh, validate(anim_mesh), anim_surf
+                    cur, rep, cur_surf = anim_mesh, _validate(anim_mesh), anim_surf
                 else:
                     use = pol if in_anim[k] >= 0 else pol_extra
                     step = use.advance(anim_mesh, advect_fn, anim_t, t, field=sc.field,
@@ -134,49 +146,54 @@ class SceneRun:
                     if in_anim[k] >= 0:
                         anim_mesh, anim_t, anim_surf = cur, t, cur_surf
             except InvalidFrameError as exc:  # the policy could not recover
-                n_valid += 1
+                st.n_valid += 1
                 if isinstance(exc, InvertedMeshError):
-                    min_ratio = min(min_ratio, exc.report.min_volume_ratio)
-                    min_sj = min(min_sj, exc.report.min_scaled_jacobian)
+                    st.see(exc.report)
                 # policy 'stop': the check's own message; otherwise the policy's, which says
                 # why retrying or rebuilding did not help
                 stopped = isinstance(exc, InvertedMeshError) and exc.cause == "deformation"
-                bad_frame = (where, t, exc.report if stopped else exc)
+                st.bad_frame = (where, t, exc.report if stopped else exc)
                 break
-            n_valid += 1
-            min_ratio = min(min_ratio, rep.min_volume_ratio)
-            min_sj = min(min_sj, rep.min_scaled_jacobian)
+            st.n_valid += 1
+            st.see(rep)
             if not rep.ok:
-                bad_frame = (where, t, rep)
+                st.bad_frame = (where, t, rep)
                 break
             sp = cur.points[cur_surf]
-            if (sp <= d_lo).any() or (sp >= d_hi).any():
-                bad_frame = (where, t, "swept geometry leaves the domain")
+            if (sp <= lo).any() or (sp >= hi).any():
+                st.bad_frame = (where, t, "swept geometry leaves the domain")
                 break
             if rendered[k] < 0:
                 continue
-            i = int(rendered[k])
-            n_rendered += 1
+            st.n_rendered += 1
             cam = sc.camera_at(t)
             res = render(cur, cam, light=sc.light_at(t), shadows=False)
-            kd = KdTree.build(cur.points, cur.surface_faces)
+            if kd is None:
+                kd = KdTree(cur)
+            else:
+                kd.update(cur)
             kres = render(cur, cam, light=sc.light_at(t), shadows=False, accelerator=kd)
-            agree = float((res.face == kres.face).mean())
-            lost += int(res.lost)
-            cap += int(res.step_cap_hits)
-            if agree < worst_agree:
-                worst_agree = agree
-            if (agree < MIN_AGREEMENT or res.lost or res.step_cap_hits) and agree_fail is None:
-                agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
-        nums = {"frames_validated": n_valid, "frames_rendered": n_rendered,
-                "min_volume_ratio": float(min_ratio), "min_scaled_jacobian": float(min_sj),
+            st.see_render(int(rendered[k]), t, res, kres)
+        if not self._report_frames(st, pol, pol_extra):
+            return None
+        return anim_mesh, anim_t, surf_idx, pol
+
+    def _report_frames(self, st, pol, pol_extra) -> bool:
+        """Write the ``frames_valid`` and ``walk_matches_kdtree`` results; False when a frame
+        was invalid (the later checks are then not run)."""
+        from .policy import field_name
+
+        sc = self.scene
+        name = sc.name
+        nums = {"frames_validated": st.n_valid, "frames_rendered": st.n_rendered,
+                "min_volume_ratio": float(st.min_ratio), "min_scaled_jacobian": float(st.min_sj),
                 "policy": pol.mode, "substep_retries": pol.n_retries, "rebuilds": pol.n_rebuilds,
                 "check_time_retries": pol_extra.n_retries,
                 "check_time_rebuilds": pol_extra.n_rebuilds}
-        if bad_frame is None:
+        if st.bad_frame is None:
             self.results["frames_valid"] = CheckResult(name, "frames_valid", True, numbers=nums)
         else:
-            where, t, rep = bad_frame
+            where, t, rep = st.bad_frame
             if isinstance(rep, str):
                 msg = (f"scene {name!r}, {where} (t={t:.4g}): {rep}. Enlarge scene.padding "
                        "or lower the field strength")
@@ -184,7 +201,7 @@ class SceneRun:
                 msg = f"scene {name!r}, policy {pol.mode!r}: {rep}"  # it names the frame
             else:
                 msg = (f"scene {name!r}, {where} (t={t:.4g}), field "
-                       f"{_field_name(sc.field)}: {rep.n_inverted} inverted and "
+                       f"{field_name(sc.field)}: {rep.n_inverted} inverted and "
                        f"{rep.n_degenerate} degenerate tets of {rep.n_tets} "
                        f"(min volume ratio {rep.min_volume_ratio:.3g}). Lower the field strength, "
                        "use more frames (smaller steps), refine the mesh, or set "
@@ -193,20 +210,28 @@ class SceneRun:
                                                        numbers={**nums, "first_bad": where,
                                                                 "t": float(t)})
             self._fail_rest("frames_valid", f"{where} is invalid")
-            return
-        nums = {"worst_agreement": worst_agree, "lost_rays": lost, "step_cap_hits": cap}
-        if agree_fail is None:
+            return False
+        nums = {"worst_agreement": st.worst_agree, "lost_rays": st.lost,
+                "step_cap_hits": st.cap}
+        if st.agree_fail is None:
             self.results["walk_matches_kdtree"] = CheckResult(name, "walk_matches_kdtree", True,
                                                               numbers=nums)
         else:
-            i, t, agree, ls, cp = agree_fail
+            i, t, agree, ls, cp = st.agree_fail
             self.results["walk_matches_kdtree"] = CheckResult(
                 name, "walk_matches_kdtree", False, numbers=nums,
                 message=(f"scene {name!r}, frame {i} (t={t:.4g}): the walk agrees with the "
                          f"kd-tree on {agree:.4%} of pixels (need {MIN_AGREEMENT:.2%}), lost rays "
                          f"{ls}, step-cap hits {cp}. This is a bug in the walk or the mesh; "
                          "report it with the scene"))
-        # ---- reversible
+        return True
+
+    def _reversible(self, mesh, lo, hi, anim_mesh, anim_t, surf_idx, pol):
+        """The ``reversible`` check: the surface is back at its start at t1."""
+        import fields
+
+        sc = self.scene
+        name = sc.name
         tol = sc.reversible_tolerance
         if tol is None:
             self.results["reversible"] = CheckResult(name, "reversible", True, skipped=True,
@@ -230,6 +255,42 @@ class SceneRun:
                                    f"{err:.3g} (relative to the domain diagonal) from its start, "
                                    f"above the tolerance {tol:g}. Use more frames (smaller steps) "
                                    "or check that t1 is a multiple of the field's period"))
+
+
+def _validate(mesh):
+    from ..exact.validate import validate
+
+    return validate(mesh)
+
+
+@dataclass
+class _FrameStats:
+    """What the frame loop of a scene check found."""
+
+    n_valid: int = 0
+    n_rendered: int = 0
+    min_ratio: float = np.inf
+    min_sj: float = np.inf
+    worst_agree: float = 1.0
+    lost: int = 0
+    cap: int = 0
+    bad_frame: tuple | None = None
+    agree_fail: tuple | None = None
+
+    def see(self, rep):
+        self.min_ratio = min(self.min_ratio, rep.min_volume_ratio)
+        self.min_sj = min(self.min_sj, rep.min_scaled_jacobian)
+
+    def see_render(self, i, t, res, kres):
+        from .animate import agreement
+
+        agree = agreement(res.face, kres.face)
+        self.lost += int(res.lost)
+        self.cap += int(res.step_cap_hits)
+        self.worst_agree = min(self.worst_agree, agree)
+        if ((agree < MIN_AGREEMENT or res.lost or res.step_cap_hits)
+                and self.agree_fail is None):
+            self.agree_fail = (i, t, agree, int(res.lost), int(res.step_cap_hits))
 
 
 def _frame_events(anim, checks):

@@ -22,7 +22,7 @@ import numba as nb
 import numpy as np
 from numba import prange
 
-from .walk import _FVA  # the local faces' vertices, outward order
+from .walk_signs import _FVA  # the local faces' vertices, outward order
 
 #: A triangle with a vertex within this fraction of its largest eye distance of the eye's plane
 #: (or behind it, while another vertex is in front) projects to an unbounded region: the frame is

@@ -49,11 +49,11 @@ from numba import prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from .walk import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, N_KDOP, ST_CAP, ST_HIT,
-                            ST_MISS, _end_unwalked, _eye_frame, _hit_values, _is_f32, _kdop_miss,
-                            _kdop_offsets, _pick, _pierced, _proj_at, _ray_cull_mask,
-                            _ray_frame, _ray_origin, _side, _trace_chunk, _walk, _world_eye,
-                            _write_ray)
+from .kdop import N_KDOP, _kdop_miss, _kdop_offsets, _ray_cull_mask
+from .walk import _end_unwalked, _hit_values, _trace_chunk, _walk, _write_ray
+from .walk_signs import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, ST_CAP, ST_HIT, ST_MISS,
+                         _eye_frame, _is_f32, _pick, _pierced, _proj_at, _ray_frame, _ray_origin,
+                         _side, _world_eye)
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
 #: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
@@ -403,7 +403,12 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                   out_status, out_tet, out_lface, out_bary, out_vid):
     """Rays seq[lo:hi] in LANES lanes (see the module docstring); returns (start searches and
     k-DOP culls of the rays handed to the scalar walk, packet steps taken by the scalar step
-    because a lane tied)."""
+    because a lane tied).
+
+    Long by necessity: lane refill (each new ray's set-up, as ``_trace_chunk``'s), the vector
+    step and the retirement of finished lanes share the lane state of the rows S and F inside
+    one loop; the set-up keeps its own copy of the scalar kernel's start because shared start
+    helpers made both kernels slower on ``bench/bench_walk.py`` (``docs/perf-log.md``)."""
     R = R2.ravel()
     P = pts2.ravel()
     exact32 = _is_f32(pts2)  # compile-time: float32 points, the float32 projection (as _walk)
