@@ -1,13 +1,15 @@
 """Numerical stability at the extremes: degenerate and grazing rays, slivers, scales, origins on
 the mesh, inversion, and the float32 fallback -- all against the brute-force oracle on the same
-triangles (``deformtet._raytri.brute_force_intersect``)."""
+triangles (``deformtet.accel.bruteforce.brute_force_intersect``)."""
 import numpy as np
 import pytest
 
 from deformtet import Camera, render
-from deformtet.accel._kernels.raytri import brute_force_intersect
+from deformtet.accel.bruteforce import brute_force_intersect
+from deformtet.accel.tetwalk import F32_MAX_ROUNDING_REL, WalkOptions, check_float32, intersect
 from deformtet.study import extremes as E
-from deformtet.accel.tetwalk import F32_MAX_ROUNDING_REL, check_float32, intersect
+
+RAW = WalkOptions(fallback=False)  # the float32 walk without its float64 fallback
 
 
 def _wrong(mesh, o, d, t, face, precision):
@@ -108,7 +110,7 @@ def test_grazing_a_constrained_face(kuhn, angle, record_property):
         assert (r.face >= 0).all()
         # the depth error (relative to the diagonal) is of the order of roundoff / angle
         assert c.max_depth_err <= max(1e-14, 4 * 2.0**-53 / angle)
-    raw = intersect(kuhn, o, d, precision="float32", fallback=False)
+    raw = intersect(kuhn, o, d, precision="float32", options=RAW)
     craw = _wrong(kuhn, o, d, raw.t, raw.face, "float32")
     record_property("float32 raw", _summary(raw, craw))
     fb = intersect(kuhn, o, d, precision="float32")
@@ -142,7 +144,7 @@ def test_rays_through_slivers(slivers, which, record_property):
     c = _wrong(m, o, d, r.t, r.face, "float64")
     record_property("float64", _summary(r, c))
     assert r.lost == 0 and r.step_cap_hits == 0 and c.n_wrong == 0, _summary(r, c)
-    raw = intersect(m, o, d, precision="float32", fallback=False)
+    raw = intersect(m, o, d, precision="float32", options=RAW)
     record_property("float32 raw", _summary(raw, _wrong(m, o, d, raw.t, raw.face, "float32")))
     fb = intersect(m, o, d, precision="float32")
     cfb = _wrong(m, o, d, fb.t, fb.face, "float32")
@@ -167,7 +169,7 @@ def test_render_at_extreme_scales_and_offsets(sphere, scale, offset, record_prop
     record_property("float64", _summary(res, c))
     assert res.lost == 0 and res.step_cap_hits == 0 and c.n_wrong == 0, _summary(res, c)
     assert (res.face >= 0).mean() > 0.2
-    raw = render(m, cam, light=light, precision="float32", fallback=False)
+    raw = render(m, cam, light=light, precision="float32", options=RAW)
     craw = _wrong(m, o, d, raw.depth.ravel(), raw.face.ravel(), "float32")
     record_property("float32 raw", _summary(raw, craw))
     fb = render(m, cam, light=light, precision="float32")
@@ -193,8 +195,8 @@ def test_float64_retry_of_lost_float32_rays(sphere, record_property):
     rng = np.random.default_rng(4)
     o = rng.uniform(-0.19, 0.19, (3000, 3)) + 1e6
     d = E._unit(rng.normal(size=(3000, 3)))
-    raw = intersect(m, o, d, precision="float32", fallback=False)
-    rays = intersect(m, o, d, precision="float32", fallback="rays")
+    raw = intersect(m, o, d, precision="float32", options=RAW)
+    rays = intersect(m, o, d, precision="float32", options=WalkOptions(fallback="rays"))
     full = intersect(m, o, d, precision="float32")
     craw = _wrong(m, o, d, raw.t, raw.face, "float32")
     crays = _wrong(m, o, d, rays.t, rays.face, "float32")
@@ -222,7 +224,7 @@ def test_float32_check_rules(sphere):
     far = check_float32(E.transformed(sphere, 1.0, 100 * diag))
     assert not far.ok and "16 diagonals" in far.reason
     with pytest.raises(ValueError, match="fallback"):
-        intersect(sphere, np.zeros(3), [[0.0, 0.0, 1.0]], fallback="sometimes")
+        WalkOptions(fallback="sometimes")
 
 
 # ----------------------------------------------------------------------------- e: origins on mesh

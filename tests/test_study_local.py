@@ -100,8 +100,8 @@ def test_far_rays_cost_about_the_same_with_and_without_the_model(tiny):
         assert r["model"] == "with"
         if r["rays"] == "far":
             # the same rays: a few extra tets at most, nothing like the model's own cost (the
-            # paper's claim; it needs the stadium's graded floor: with one fan of 50-unit floor
-            # triangles under the model these rays cost 2-3x)
+            # paper's claim; it needs the stadium's graded floor: over one fan of 50-unit floor
+            # triangles under the model, tets fan out from its feet across the whole floor)
             assert 0.5 < r["tets_vs_without"] < 1.5, r
             assert 0.5 < r["kd_vs_without"] < 2.0, r
             near = next(x for x in rows if x["rays"] == "near" and all(

@@ -5,7 +5,8 @@ Each part is a module with ``run(level, out, progress=True) -> StudyResult``:
 - :mod:`deformtet.study.tetra`: tetrahedralization settings, walk precision, the weight heuristic;
 - :mod:`deformtet.study.local`: local versus global complexity (the seed paper's teapot in a
   stadium, its Figure 8, and replicated scenes);
-- :mod:`deformtet.study.integration`: time integration (RK4 step size, splitting);
+- :mod:`deformtet.study.integration`: time integration (RK4 step size, splitting; its plots
+  and notes are drawn by :mod:`deformtet.study.integration_report`);
 - :mod:`deformtet.study.extremes`: numerical stability at the extremes.
 
 ``level`` is ``"tiny"`` (seconds, for the test suite), ``"quick"`` (the whole study in under

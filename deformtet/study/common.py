@@ -115,19 +115,15 @@ def median_seconds(fn, repeats: int = 5, warmup: int = 1) -> tuple:
 def reference_hits(vertices, faces, origins, directions):
     """Oracle nearest hits on a triangle soup: Embree (robust, float64 refine) when installed,
     otherwise the SAH kd-tree.  Returns ``(t (n,) inf = miss, face (n,) -1 = miss, name)``."""
-    try:
-        from ..accel.embree import EmbreeScene, has_embree
-        if has_embree():
-            sc = EmbreeScene(vertices, faces)
-            t, f = sc.intersect(origins, directions)
-            return np.asarray(t, float), np.asarray(f, np.int64), "embree"
-    except ImportError:
-        pass
+    from ..accel.embree import EmbreeBVH, has_embree
     from ..accel.kdtree import KdTree
 
-    tree = KdTree.build(vertices, faces)
-    t, f = tree.intersect(origins, directions)
-    return np.asarray(t, float), np.asarray(f, np.int64), "kdtree"
+    if has_embree():
+        acc, name = EmbreeBVH.from_triangles(vertices, faces), "embree"
+    else:
+        acc, name = KdTree.from_triangles(vertices, faces), "kdtree"
+    hits = acc.intersect(origins, directions)
+    return np.asarray(hits.t, float), np.asarray(hits.face, np.int64), name
 
 
 def image_error(ref_t, t) -> dict:

@@ -1,9 +1,9 @@
 """Numerical stability of the tet walk at the extremes (the ``extremes`` part of the study).
 
 Every case traces rays through one TetMesh in float64 and in float32 and compares them with the
-brute-force oracle (:func:`deformtet._raytri.brute_force_intersect`, Woop, Benthin and Wald's
-watertight test in float64 against every triangle) on the SAME triangles (``mesh.points``,
-``mesh.surface_faces``):
+brute-force oracle (:func:`deformtet.accel.bruteforce.brute_force_intersect`, Woop, Benthin and
+Wald's watertight test in float64 against every triangle) on the SAME triangles
+(``mesh.points``, ``mesh.surface_faces``):
 
 a. rays exactly through vertices, along edges and inside faces of a Kuhn (Freudenthal) grid
    with constrained faces (an axis-aligned box and a slanted wall ``x - y = 3``);
@@ -59,8 +59,10 @@ from .common import StudyResult, check_level
 
 #: per precision: ``rel`` (relative depth), ``cond`` (times L / |cos|: conditioning of the hit
 #: depth, 16 units of roundoff of the precision), ``near`` (times L: the tie distance).  The
-#: float32 ``rel`` is above the largest non-grazing float32 depth errors measured (1.5e-6 L at
-#: level quick, 3.9e-6 L at level full, near the sphere's silhouette).
+#: float32 ``rel`` was chosen by this part of the study (``deformtet bench tradeoff --parts
+#: extremes``, levels quick and full): it lies above the largest ``max_depth_err`` of the
+#: float32 rows on non-grazing rays, which arise near the sphere's silhouette (its notes report
+#: that maximum in every run; ``docs/perf-log.md``).
 TOLERANCES = {
     "float64": {"rel": 1e-9, "cond": 16 * 2.0**-53, "near": 1e-9},
     "float32": {"rel": 1e-5, "cond": 16 * 2.0**-24, "near": 1e-5},
@@ -183,7 +185,7 @@ def compare_with_oracle(points, faces, origins, directions, t, face, *, precisio
     -------
     Comparison
     """
-    from ..accel._kernels.raytri import brute_force_intersect
+    from ..accel.bruteforce import brute_force_intersect
 
     tol = TOLERANCES[precision]
     P = np.asarray(points, dtype=np.float64)
@@ -517,18 +519,19 @@ class Case:
 
 def _trace(case, precision, fallback):
     """(t, face, counters) of the case's rays."""
+    from ..accel.tetwalk import WalkOptions, intersect
     from ..render.driver import render
-    from ..accel.tetwalk import intersect
 
+    options = WalkOptions(fallback=fallback)
     if case.camera is None:
         r = intersect(case.mesh, case.origins, case.directions, precision=precision,
-                      fallback=fallback)
+                      options=options)
         return r.t, r.face, {"lost": r.lost, "step_cap_hits": r.step_cap_hits,
                              "retried": r.retried, "precision_used": r.precision_used,
                              "reason": r.precision_reason, "seconds": r.seconds,
                              "origin_on_surface": r.origin_on_surface}
     res = render(case.mesh, case.camera, light=case.light, precision=precision,
-                 fallback=fallback)
+                 options=options)
     c = res.counters
     return res.depth.reshape(-1), res.face.reshape(-1), {
         "lost": res.lost, "step_cap_hits": res.step_cap_hits, "retried": c["float32_retried"],
@@ -550,7 +553,7 @@ def measure_case(case, precision) -> dict:
     raw walk in ``precision``; ``retried``, ``precision_used`` and ``wrong_after_fallback`` those
     of the default pipeline (float32 falls back to float64 where it must).
     """
-    from ..accel._kernels.raytri import brute_force_intersect
+    from ..accel.bruteforce import brute_force_intersect
 
     t_start = time.perf_counter()
     o, d = _rays(case)
@@ -682,9 +685,6 @@ def sliver_cases(mesh, rng, n_rays, ratios=(1e-6, 1e-9)) -> list:
             else:
                 hi = mid
         cases.append(make(lo, f"c sliver, min volume ratio {ratio:g}"))
-    from ..accel import tetwalk as _tr
-
-    topo = _tr._topology(mesh)
     for variant in range(len(TWISTS)):
         if variant:
             p, q, t, dt = _twist_to_inversion(mesh, variant)
@@ -692,9 +692,7 @@ def sliver_cases(mesh, rng, n_rays, ratios=(1e-6, 1e-9)) -> list:
         for s in s_star * (1 - np.geomspace(1e-2, 1e-10, 300)):
             pts = (1 - s) * p + s * q
             cur = mesh.with_points(pts)
-            chk = _tr._check_float32(topo, topo.points(cur, "float64"),
-                                     topo.points(cur, "float32"))
-            if chk.n_nonpositive and validate(mesh, pts).ok:
+            if check_float32(cur).n_nonpositive and validate(mesh, pts).ok:
                 cases.append(make(s, "c sliver inverted by float32 rounding", p, q))
                 return cases
     return cases
@@ -705,9 +703,10 @@ def _inversion_rows(mesh, level, rng, progress) -> tuple:
     the first inversion."""
     import fields
 
+    from ..exact.validate import validate
+    from ..pipeline.policy import InvertedMeshError, advance_frame
     from ..render.camera import Camera
     from ..render.driver import render
-    from ..exact.validate import InvertedMeshError, advance_frame, validate
 
     def field_of(s):
         return fields.Twist(axis=(0, 0, 1), center=(0, 0, 0), radius=1.8, strength=s)

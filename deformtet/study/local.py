@@ -31,14 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
+from ..accel.kdtree import KdTree
+from ..accel.tetwalk import WalkOptions, intersect
+from ..accel.tiles import tile_order
 from ..mesh import build as _build
+from ..mesh.surfaces import InputError, data_path
+from ..pipeline.scene import Scene, required_domain
 from ..render.camera import Camera
 from ..render.colormap import DEFAULT_COST_VMAX, cost_to_rgb
-from ..accel.kdtree import KdTree
-from ..render.driver import render, tile_order
-from ..pipeline.scene import Scene, required_domain
-from ..accel.tetwalk import intersect
-from ..mesh.surfaces import InputError, data_path
+from ..render.driver import render
 from .common import StudyResult, check_level, median_seconds, savefig
 
 #: A ray is "far" from the model when the segment from the eye to its hit in the stadium-only
@@ -122,7 +123,7 @@ def _build_mesh(surfaces, domain, quality):
 
 def _kd_tree(mesh):
     t0 = time.perf_counter()
-    tree = KdTree.build(mesh.points, mesh.surface_faces)
+    tree = KdTree(mesh)
     return tree, time.perf_counter() - t0
 
 
@@ -142,19 +143,19 @@ def _trace_both(mesh, cam, tree, repeats):
     order = tile_order(*cam.shape)              # the walk's ray order, for the kd-tree too
     o_t, d_t = np.ascontiguousarray(o[order]), np.ascontiguousarray(d[order])
     kd_s, _ = median_seconds(lambda: tree.intersect(o_t, d_t), repeats=repeats)
-    t_kd, f_kd, counters = tree.intersect(o, d, return_stats=True)
+    kd = tree.intersect(o, d)
     face = res.face.reshape(-1)
     # the seed's count: every ray walked to its end (no k-DOP cull and no early exit: both are
     # tests against a bound of all the surfaces, like the kd-tree's root box)
-    walked = intersect(mesh, o, d, early_exit=False)
+    walked = intersect(mesh, o, d, options=WalkOptions(early_exit=False))
     if not np.array_equal(walked.face, face):
         raise RuntimeError("the walk without the k-DOP cull hit other faces than render()")
     return dict(
         steps=res.steps.reshape(-1).astype(np.int64), face=face, lost=int(res.lost),
         steps_walked=np.asarray(walked.steps, np.int64),
-        capped=int(res.step_cap_hits), kd_nodes=np.asarray(counters.nodes, np.int64),
-        kd_face=np.asarray(f_kd, np.int64), kd_t=np.asarray(t_kd, float),
-        agreement=float(np.mean(face == f_kd)),
+        capped=int(res.step_cap_hits), kd_nodes=np.asarray(kd.cost, np.int64),
+        kd_face=np.asarray(kd.face, np.int64), kd_t=np.asarray(kd.t, float),
+        agreement=float(np.mean(face == kd.face)),
         walk_primary_ms=1e3 * float(np.median(prim)),
         walk_render_ms=1e3 * float(np.median(total)), kd_ms=1e3 * kd_s)
 
@@ -546,166 +547,224 @@ def _span(values, fmt):
     return lo if lo == hi else f"{lo} to {hi}"
 
 
-def _notes(cfg, stadium, bands, shells, replication, orders=()):
-    notes = []
+def _mesh_kind_note(cfg, stadium, kind) -> str:
+    """Far and near rays of one mesh kind, walk against kd-tree, over every stadium case."""
     cases = len(cfg["scales"]) * 2
-    for kind in cfg["meshes"]:
-        far_w = _pick(stadium, mesh=kind, model="with", rays="far")
-        near_w = _pick(stadium, mesh=kind, model="with", rays="near")
-        notes.append(
-            f"Stadium, {kind} mesh ({cases} cases: model scales "
-            f"{', '.join(f'{x:g}' for x in cfg['scales'])} x close and wide cameras): on the "
-            f"rays far from the model ({_span([100 * r['ray_fraction'] for r in far_w], '.0f')}% "
-            f"of the pixels) the walk visits {_span([r['tets_per_ray'] for r in far_w], '.1f')} "
-            "tets per ray with the model against "
-            f"{_span([r['tets_per_ray'] - r['extra_tets'] for r in far_w], '.1f')} without "
-            f"(x{_span([r['tets_vs_without'] for r in far_w], '.2f')}, "
-            f"{_span([r['extra_tets'] for r in far_w], '+.1f')} tets); on the rays near it "
-            f"{_span([r['extra_tets'] for r in near_w], '+.1f')} tets. The kd-tree visits "
-            f"x{_span([r['kd_vs_without'] for r in far_w], '.2f')} nodes on far rays "
-            f"({_span([r['extra_kd_nodes'] for r in far_w], '+.1f')}) and "
-            f"{_span([r['extra_kd_nodes'] for r in near_w], '+.1f')} on near rays.")
+    far_w = _pick(stadium, mesh=kind, model="with", rays="far")
+    near_w = _pick(stadium, mesh=kind, model="with", rays="near")
+    return (
+        f"Stadium, {kind} mesh ({cases} cases: model scales "
+        f"{', '.join(f'{x:g}' for x in cfg['scales'])} x close and wide cameras): on the "
+        f"rays far from the model ({_span([100 * r['ray_fraction'] for r in far_w], '.0f')}% "
+        f"of the pixels) the walk visits {_span([r['tets_per_ray'] for r in far_w], '.1f')} "
+        "tets per ray with the model against "
+        f"{_span([r['tets_per_ray'] - r['extra_tets'] for r in far_w], '.1f')} without "
+        f"(x{_span([r['tets_vs_without'] for r in far_w], '.2f')}, "
+        f"{_span([r['extra_tets'] for r in far_w], '+.1f')} tets); on the rays near it "
+        f"{_span([r['extra_tets'] for r in near_w], '+.1f')} tets. The kd-tree visits "
+        f"x{_span([r['kd_vs_without'] for r in far_w], '.2f')} nodes on far rays "
+        f"({_span([r['extra_kd_nodes'] for r in far_w], '+.1f')}) and "
+        f"{_span([r['extra_kd_nodes'] for r in near_w], '+.1f')} on near rays.")
+
+
+def _claim_notes(cfg, stadium, bands, shells, q_far, worst, orders) -> list:
+    """Whether the quality mesh's far rays cost what the stadium alone costs (the paper's
+    claim), and if not, why (the graded zone of the quality refinement)."""
+    # over the equivalent inputs too (``stadium_orders``: the same scenes in other orders)
+    worst_any = max([worst] + [r["far_vs_without"] for r in orders])
+    if worst_any <= 1.25:
+        also = (f" (within {100 * (worst_any - 1):.0f}% over the equivalent inputs of "
+                "`stadium_orders`)" if worst_any > worst else "")
+        return [
+            f"With the quality mesh, far rays cost within {100 * (worst - 1):.0f}% of the "
+            f"stadium-only tets{also}: the walk's cost follows local, not global, "
+            "complexity, as the paper claims; the model's tets are paid by the rays near "
+            "it."]
+    deep = [b for b in _pick(bands, mesh="quality") if b["clearance_from_R"] == 8.0
+            and b["n_rays"] > 0]
+    out = [
+        "The paper's claim is therefore not reproduced in its strict form: with the "
+        f"quality mesh, far rays cost up to x{worst:.2f} the stadium-only tets"
+        + (f" (x{worst_any:.2f} over the equivalent inputs of `stadium_orders`)"
+           if worst_any > worst else "") + ". The "
+        "excess is smaller than on near rays and falls with the rays' distance from "
+        "the model (`stadium_bands`), but it does not vanish inside the stadium"
+        + (": rays passing more than 8 R from the model still visit "
+           f"{_span([b['tets_with'] for b in deep], '.1f')} tets against "
+           f"{_span([b['tets_without'] for b in deep], '.1f')}." if deep else ".")]
+    sh_q = [x for x in _pick(shells, mesh="quality") if x["from_R"] >= 4.0]
+    alone = _pick(stadium, mesh="quality", model="without", rays="all")
+    if sh_q and alone:
+        n_w = sum(x["tets_with"] for x in sh_q) / len(cfg["scales"])
+        n_o = sum(x["tets_without"] for x in sh_q) / len(cfg["scales"])
+        out.append(
+            f"Why: the stadium alone is a very coarse mesh ({alone[0]['n_tets']:,} "
+            "tets), so a ray crosses a handful of huge tets. TetGen's quality "
+            f"refinement (radius-edge ratio <= {_build.TETGEN_MINRATIO:g}, dihedral "
+            f"angles >= {_build.TETGEN_MINDIHEDRAL:g} degrees) grades the "
+            "tets from the model's small triangles up to the stadium's size over a zone "
+            f"reaching well beyond the model: farther than 4 R from it there are "
+            f"{n_w:,.0f} tets with the model against {n_o:,.0f} without (mean over the "
+            "model sizes; `stadium_shells` gives the median edge lengths). A ray "
+            "crossing that zone pays for it even when it never comes near the model.")
+    return out
+
+
+def _kd_far_notes(q_far, worst) -> list:
+    """What the model costs the kd-tree on far rays, against the walk."""
+    kd_far = [r["kd_vs_without"] for r in q_far]
+    if max(kd_far) <= 1.5:
+        return [
+            "Nor does the kd-tree pay the model's global complexity on far rays "
+            f"(x{_span(kd_far, '.2f')} nodes): the SAH build isolates the model in a "
+            "subtree that rays passing outside its box skip. Its extra cost is on the rays "
+            "near the model, as for the walk."]
+    if max(kd_far) > worst:
+        return [
+            f"The kd-tree pays more for the model on far rays than the walk does: "
+            f"x{_span(kd_far, '.2f')} nodes "
+            f"({_span([r['extra_kd_nodes'] for r in q_far], '+.1f')}) against "
+            f"x{_span([r['tets_vs_without'] for r in q_far], '.2f')} tets."]
+    return []
+
+
+def _floor_notes() -> list:
+    """How the stadium's floor is built, and why its grading matters to the far rays."""
+    rings = getattr(_stadium_module(), "FLOOR_RINGS", 0)
+    if not rings:
+        return []
+    return [
+        f"The stadium's floor is graded towards the model ({rings} rings of vertices "
+        "at halving radii, `animations/teapot_in_stadium.py`), so the stadium itself is "
+        "refined where the model stands and its own rays cost more than over a coarse "
+        "floor. The grading keeps the model's tets near the model: TetGen (`-Y`) keeps every "
+        "floor triangle a single tet face, so over one fan of 50-unit floor triangles under "
+        "the model (`stadium_solid(floor_rings=0)`) tets fan out from the model's feet across "
+        "the whole floor, and the far rays crossing them pay for the model."]
+
+
+def _orders_notes(orders) -> list:
+    """The spread of the far-ray ratio over equivalent inputs (``stadium_orders``)."""
+    if len({r["order"] for r in orders}) <= 1:
+        return []
+    spans = []
+    for sc_, cam_ in sorted({(r["model_scale"], r["camera"]) for r in orders}):
+        v = [r["far_vs_without"] for r in _pick(orders, model_scale=sc_, camera=cam_)]
+        spans.append(f"scale {sc_:g} {cam_}: x{_span(v, '.2f')}")
+    n_ord = len({r["order"] for r in orders})
+    allv = [r["far_vs_without"] for r in orders]
+    return [
+        f"Equivalent inputs (`stadium_orders`): meshing the same surfaces in {n_ord} "
+        "vertex and face orders (the input as given, then shuffled with each face's "
+        "vertices rotated, `equivalent_surface`), the quality mesh's far rays cost "
+        f"x{_span(allv, '.2f')} the stadium-only tets ({'; '.join(spans)}): TetGen's "
+        "mesh, and so each single ratio above, depends on the order of its input by "
+        "about that much."]
+
+
+def _cdt_notes(stadium, q_far, worst) -> list:
+    """The constrained Delaunay mesh's far rays against the quality mesh's."""
+    c_far = _pick(stadium, mesh="cdt", model="with", rays="far")
+    if not c_far:
+        return []
+    better = max(r["tets_vs_without"] for r in c_far) > worst
+    return [
+        "The constrained Delaunay mesh (no Steiner points) charges far rays x"
+        f"{_span([r['tets_vs_without'] for r in c_far], '.2f')} against x"
+        f"{_span([r['tets_vs_without'] for r in q_far], '.2f')} with the quality mesh"
+        + (": without refinement, long thin tets fan out from the model's vertices to "
+           "the distant stadium, and the rays crossing them pay; for far rays the "
+           "quality mesh is the better one, as the paper argues." if better else
+           ": here the quality mesh is not the better one for far rays.")]
+
+
+def _quality_notes(cfg, stadium, bands, shells, orders) -> list:
+    """What the quality mesh's far rays show (empty without quality-mesh rows)."""
     q_far = _pick(stadium, mesh="quality", model="with", rays="far")
-    if q_far:
-        worst = max(r["tets_vs_without"] for r in q_far)
-        # over the equivalent inputs too (``stadium_orders``: the same scenes in other orders)
-        worst_any = max([worst] + [r["far_vs_without"] for r in orders])
-        deep = [b for b in _pick(bands, mesh="quality") if b["clearance_from_R"] == 8.0
-                and b["n_rays"] > 0]
-        if worst_any <= 1.25:
-            also = (f" (within {100 * (worst_any - 1):.0f}% over the equivalent inputs of "
-                    "`stadium_orders`)" if worst_any > worst else "")
-            notes.append(
-                f"With the quality mesh, far rays cost within {100 * (worst - 1):.0f}% of the "
-                f"stadium-only tets{also}: the walk's cost follows local, not global, "
-                "complexity, as the paper claims; the model's tets are paid by the rays near "
-                "it.")
-        else:
-            notes.append(
-                "The paper's claim is therefore not reproduced in its strict form: with the "
-                f"quality mesh, far rays cost up to x{worst:.2f} the stadium-only tets"
-                + (f" (x{worst_any:.2f} over the equivalent inputs of `stadium_orders`)"
-                   if worst_any > worst else "") + ". The "
-                "excess is smaller than on near rays and falls with the rays' distance from "
-                "the model (`stadium_bands`), but it does not vanish inside the stadium"
-                + (": rays passing more than 8 R from the model still visit "
-                   f"{_span([b['tets_with'] for b in deep], '.1f')} tets against "
-                   f"{_span([b['tets_without'] for b in deep], '.1f')}." if deep else "."))
-            sh_q = [x for x in _pick(shells, mesh="quality") if x["from_R"] >= 4.0]
-            alone = _pick(stadium, mesh="quality", model="without", rays="all")
-            if sh_q and alone:
-                n_w = sum(x["tets_with"] for x in sh_q) / len(cfg["scales"])
-                n_o = sum(x["tets_without"] for x in sh_q) / len(cfg["scales"])
-                notes.append(
-                    f"Why: the stadium alone is a very coarse mesh ({alone[0]['n_tets']:,} "
-                    "tets), so a ray crosses a handful of huge tets. TetGen's quality "
-                    f"refinement (radius-edge ratio <= {_build.TETGEN_MINRATIO:g}, dihedral "
-                    f"angles >= {_build.TETGEN_MINDIHEDRAL:g} degrees) grades the "
-                    "tets from the model's small triangles up to the stadium's size over a zone "
-                    f"reaching well beyond the model: farther than 4 R from it there are "
-                    f"{n_w:,.0f} tets with the model against {n_o:,.0f} without (mean over the "
-                    "model sizes; `stadium_shells` gives the median edge lengths). A ray "
-                    "crossing that zone pays for it even when it never comes near the model.")
-        kd_far = [r["kd_vs_without"] for r in q_far]
-        if max(kd_far) <= 1.5:
-            notes.append(
-                "Nor does the kd-tree pay the model's global complexity on far rays "
-                f"(x{_span(kd_far, '.2f')} nodes): the SAH build isolates the model in a "
-                "subtree that rays passing outside its box skip. Its extra cost is on the rays "
-                "near the model, as for the walk.")
-        elif max(kd_far) > worst:
-            notes.append(
-                f"The kd-tree pays more for the model on far rays than the walk does: "
-                f"x{_span(kd_far, '.2f')} nodes "
-                f"({_span([r['extra_kd_nodes'] for r in q_far], '+.1f')}) against "
-                f"x{_span([r['tets_vs_without'] for r in q_far], '.2f')} tets.")
-        rings = getattr(_stadium_module(), "FLOOR_RINGS", 0)
-        if rings:
-            notes.append(
-                f"The stadium's floor is graded towards the model ({rings} rings of vertices "
-                "at halving radii, `animations/teapot_in_stadium.py`), so the stadium itself is "
-                "refined where the model stands and its own rays cost more than over a coarse "
-                "floor. With the earlier floor (one fan of 50-unit triangles under the model; "
-                "level full, Armadillo, TetGen 2.0 / 0), far rays cost x1.99 to 3.17 the "
-                "stadium-only tets: TetGen (`-Y`) keeps every floor triangle a single tet "
-                "face, so tets fanned out from the model's feet across the whole floor.")
-        if len({r["order"] for r in orders}) > 1:
-            spans = []
-            for sc_, cam_ in sorted({(r["model_scale"], r["camera"]) for r in orders}):
-                v = [r["far_vs_without"] for r in _pick(orders, model_scale=sc_, camera=cam_)]
-                spans.append(f"scale {sc_:g} {cam_}: x{_span(v, '.2f')}")
-            n_ord = len({r["order"] for r in orders})
-            allv = [r["far_vs_without"] for r in orders]
-            notes.append(
-                f"Equivalent inputs (`stadium_orders`): meshing the same surfaces in {n_ord} "
-                "vertex and face orders (the input as given, then shuffled with each face's "
-                "vertices rotated, `equivalent_surface`), the quality mesh's far rays cost "
-                f"x{_span(allv, '.2f')} the stadium-only tets ({'; '.join(spans)}): TetGen's "
-                "mesh, and so each single ratio above, depends on the order of its input by "
-                "about that much.")
-        c_far = _pick(stadium, mesh="cdt", model="with", rays="far")
-        if c_far:
-            better = max(r["tets_vs_without"] for r in c_far) > worst
-            notes.append(
-                "The constrained Delaunay mesh (no Steiner points) charges far rays x"
-                f"{_span([r['tets_vs_without'] for r in c_far], '.2f')} against x"
-                f"{_span([r['tets_vs_without'] for r in q_far], '.2f')} with the quality mesh"
-                + (": without refinement, long thin tets fan out from the model's vertices to "
-                   "the distant stadium, and the rays crossing them pay; for far rays the "
-                   "quality mesh is the better one, as the paper argues." if better else
-                   ": here the quality mesh is not the better one for far rays."))
-    if replication:
-        a, b = replication[0], replication[-1]
-        g_walk = b["tets_per_ray_no_kdop"] / a["tets_per_ray_no_kdop"]
-        g_kd = b["kd_nodes_per_ray"] / a["kd_nodes_per_ray"]
-        notes.append(
-            f"Replication, k = {a['k']} to {b['k']} copies ({a['n_triangles']:,} to "
-            f"{b['n_triangles']:,} triangles, {a['n_tets']:,} to {b['n_tets']:,} tets), the "
-            f"camera on one copy: walking every ray to its end (the seed's count, without the "
-            f"k-DOP cull and the early exit) visits {a['tets_per_ray_no_kdop']:.1f} -> {b['tets_per_ray_no_kdop']:.1f} "
-            f"tets per ray (x{g_walk:.2f}; with them {a['tets_per_ray']:.1f} -> "
-            f"{b['tets_per_ray']:.1f}, the single copy's bounds deciding the rays that miss it; "
-            f"rays hitting the copy {a['tets_per_hit_ray']:.1f} -> "
-            f"{b['tets_per_hit_ray']:.1f}), the kd-tree "
-            f"{a['kd_nodes_per_ray']:.1f} -> {b['kd_nodes_per_ray']:.1f} nodes (x{g_kd:.2f}; "
-            f"hitting rays {a['kd_nodes_per_hit_ray']:.1f} -> {b['kd_nodes_per_hit_ray']:.1f}). "
-            f"Primary-ray time: walk {a['walk_primary_ms']:.1f} -> {b['walk_primary_ms']:.1f} "
-            f"ms, kd-tree {a['kd_ms']:.1f} -> {b['kd_ms']:.1f} ms; kd build "
-            f"{a['kd_build_ms']:.0f} -> {b['kd_build_ms']:.0f} ms.")
-        if g_walk <= 1.15:
-            text = ("The walk's cost per ray follows the local complexity here: it stays flat "
-                    f"while the scene grows {b['n_triangles'] / a['n_triangles']:.0f}-fold")
-            text += (", whereas the kd-tree's node count grows with the depth of its tree "
-                     "(logarithmically in the triangle count)." if g_kd > 1.15 else
-                     "; so does the kd-tree's.")
-            if b["kd_ms"] < b["walk_primary_ms"]:
-                text += (" At these sizes that growth does not make the kd-tree slower than the "
-                         f"walk ({b['kd_ms']:.1f} against {b['walk_primary_ms']:.1f} ms at "
-                         f"k = {b['k']}); what grows about linearly is the kd-tree's build "
-                         "time.")
-            t_walk = b["walk_primary_ms"] / a["walk_primary_ms"]
-            if t_walk > 1.25:
-                text += (f" The walk's time still grows x{t_walk:.2f} although its tets per ray "
-                         "do not; the likely cause is memory locality (the mesh is "
-                         f"{b['n_tets'] / a['n_tets']:.0f} times larger, so the tets a frame "
-                         "touches are more spread out), besides timing noise on the shared "
-                         "machine.")
-            notes.append(text)
-        else:
-            notes.append(
-                f"The walk's tets per ray grow with k (x{g_walk:.2f}): for k > 1 the eye sits "
+    if not q_far:
+        return []
+    worst = max(r["tets_vs_without"] for r in q_far)
+    return (_claim_notes(cfg, stadium, bands, shells, q_far, worst, orders)
+            + _kd_far_notes(q_far, worst) + _floor_notes() + _orders_notes(orders)
+            + _cdt_notes(stadium, q_far, worst))
+
+
+def _replication_cost_note(a, b, g_walk, g_kd) -> str:
+    """Tets, nodes and times per ray from the fewest copies ``a`` to the most ``b``."""
+    return (
+        f"Replication, k = {a['k']} to {b['k']} copies ({a['n_triangles']:,} to "
+        f"{b['n_triangles']:,} triangles, {a['n_tets']:,} to {b['n_tets']:,} tets), the "
+        f"camera on one copy: walking every ray to its end (the seed's count, without the "
+        f"k-DOP cull and the early exit) visits {a['tets_per_ray_no_kdop']:.1f} -> "
+        f"{b['tets_per_ray_no_kdop']:.1f} "
+        f"tets per ray (x{g_walk:.2f}; with them {a['tets_per_ray']:.1f} -> "
+        f"{b['tets_per_ray']:.1f}, the single copy's bounds deciding the rays that miss it; "
+        f"rays hitting the copy {a['tets_per_hit_ray']:.1f} -> "
+        f"{b['tets_per_hit_ray']:.1f}), the kd-tree "
+        f"{a['kd_nodes_per_ray']:.1f} -> {b['kd_nodes_per_ray']:.1f} nodes (x{g_kd:.2f}; "
+        f"hitting rays {a['kd_nodes_per_hit_ray']:.1f} -> {b['kd_nodes_per_hit_ray']:.1f}). "
+        f"Primary-ray time: walk {a['walk_primary_ms']:.1f} -> {b['walk_primary_ms']:.1f} "
+        f"ms, kd-tree {a['kd_ms']:.1f} -> {b['kd_ms']:.1f} ms; kd build "
+        f"{a['kd_build_ms']:.0f} -> {b['kd_build_ms']:.0f} ms.")
+
+
+def _replication_trend_note(a, b, g_walk, g_kd) -> str:
+    """Whether the walk's cost per ray follows the local complexity as the copies grow."""
+    if g_walk > 1.15:
+        return (f"The walk's tets per ray grow with k (x{g_walk:.2f}): for k > 1 the eye sits "
                 "between copies, so the tets around it and along the start of every ray are "
                 "refined by the neighbouring copies.")
+    text = ("The walk's cost per ray follows the local complexity here: it stays flat "
+            f"while the scene grows {b['n_triangles'] / a['n_triangles']:.0f}-fold")
+    text += (", whereas the kd-tree's node count grows with the depth of its tree "
+             "(logarithmically in the triangle count)." if g_kd > 1.15 else
+             "; so does the kd-tree's.")
+    if b["kd_ms"] < b["walk_primary_ms"]:
+        text += (" At these sizes that growth does not make the kd-tree slower than the "
+                 f"walk ({b['kd_ms']:.1f} against {b['walk_primary_ms']:.1f} ms at "
+                 f"k = {b['k']}); what grows about linearly is the kd-tree's build "
+                 "time.")
+    t_walk = b["walk_primary_ms"] / a["walk_primary_ms"]
+    if t_walk > 1.25:
+        text += (f" The walk's time still grows x{t_walk:.2f} although its tets per ray "
+                 "do not; the likely cause is memory locality (the mesh is "
+                 f"{b['n_tets'] / a['n_tets']:.0f} times larger, so the tets a frame "
+                 "touches are more spread out), besides timing noise on the shared "
+                 "machine.")
+    return text
+
+
+def _replication_notes(replication) -> list:
+    if not replication:
+        return []
+    a, b = replication[0], replication[-1]
+    g_walk = b["tets_per_ray_no_kdop"] / a["tets_per_ray_no_kdop"]
+    g_kd = b["kd_nodes_per_ray"] / a["kd_nodes_per_ray"]
+    return [_replication_cost_note(a, b, g_walk, g_kd),
+            _replication_trend_note(a, b, g_walk, g_kd)]
+
+
+def _correctness_note(stadium, replication) -> str:
+    """The walk's agreement with the kd-tree, and the rays lost or capped, over every scene."""
     agree = [r["agreement"] for r in stadium if r["rays"] == "all"]
     agree += [r["agreement"] for r in replication]
     bad = sum(r["lost"] + r["step_cap_hits"] for r in stadium if r["rays"] == "all")
     bad += sum(r["lost"] + r["step_cap_hits"] for r in replication)
-    notes.append(
+    return (
         f"Correctness: the walk's hit face equals the kd-tree's on at least "
         f"{100 * min(agree):.3f}% of the rays of every scene and camera; {bad} rays were lost or "
         "stopped by the step cap. Times are medians after a warm-up on a shared 2-core machine "
         "(both tracers use all threads); the walk's time is its primary-ray kernel in "
         "`render()`.")
+
+
+def _notes(cfg, stadium, bands, shells, replication, orders=()):
+    """The part's findings as markdown bullet lines (no leading ``- ``): each mesh kind's far
+    and near rays, what the quality mesh's far rays show, the replication, correctness."""
+    notes = [_mesh_kind_note(cfg, stadium, kind) for kind in cfg["meshes"]]
+    notes += _quality_notes(cfg, stadium, bands, shells, orders)
+    notes += _replication_notes(replication)
+    notes.append(_correctness_note(stadium, replication))
     return notes
 
 
