@@ -17,7 +17,8 @@ import deformtet as dt
 CONFIGS = {
     "tetgen-cdt": dict(backend="tetgen", quality=False),
     "tetgen-quality": dict(backend="tetgen", quality=True),
-    # TetGen's own quality bound (the default until build.TETGEN_MINRATIO became 6.0 / 8)
+    # TetGen's own default quality bound, to compare with the build's TETGEN_MINRATIO /
+    # TETGEN_MINDIHEDRAL
     "tetgen-q2": dict(backend="tetgen", quality=True, minratio=2.0, mindihedral=0.0),
     "ftetwild": dict(backend="ftetwild"),
     "auto": dict(backend="auto"),

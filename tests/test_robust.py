@@ -6,8 +6,8 @@ import pytest
 import trimesh
 
 import deformtet as dt
-import deformtet.mesh.build as build
-from deformtet.mesh.build import BackendCrash, run_isolated
+from deformtet.mesh.backends import BackendCrash, isolate
+from deformtet.mesh.backends.isolate import run_isolated
 from deformtet.mesh.surfaces import load_surface
 from tests.meshcheck import check_closed_manifold, check_labels, check_neighbors, check_orientation
 
@@ -30,14 +30,14 @@ def test_child_killed_by_signal_is_reported_and_we_survive():
 
 @pytest.mark.skipif(not dt.has_tetgen(), reason="needs the tetgen extra to exercise the fallback")
 def test_auto_falls_back_when_tetgen_crashes(monkeypatch, tmp_path):
-    real_run = build._run
+    real_run = isolate.run_backend
 
-    def crashing_run(backend, vertices, faces, options, isolate, progress, desc):
+    def crashing_run(backend, vertices, faces, options, in_child, progress, desc):
         if backend == "tetgen":
             return run_isolated("crash", vertices, faces, int(signal.SIGSEGV), progress=False)
-        return real_run(backend, vertices, faces, options, isolate, progress, desc)
+        return real_run(backend, vertices, faces, options, in_child, progress, desc)
 
-    monkeypatch.setattr(build, "_run", crashing_run)
+    monkeypatch.setattr(isolate, "run_backend", crashing_run)
     sph = trimesh.creation.icosphere(subdivisions=2)
     m = dt.tetrahedralize(sph, cache_dir=tmp_path, **FAST)
     assert m.stats["backend"] == "ftetwild"
@@ -174,7 +174,7 @@ def test_ftetwild_pre_decimation(tmp_path):
 
 
 def test_decimation_bad_budget():
-    from deformtet.mesh.build import decimate_surfaces
+    from deformtet.mesh.backends.ftetwild import decimate_surfaces
 
     s = load_surface(trimesh.creation.icosphere(subdivisions=3))
     with pytest.raises(ValueError, match="max_triangles"):

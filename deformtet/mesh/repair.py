@@ -1,20 +1,9 @@
-"""The default ``"auto"`` build: a fast exact path for clean input, a robust one for the rest.
+"""Repairs of the input surfaces before the build (``repair=True``, the default for ``"auto"``).
 
-Decision, recorded in ``stats["backend"]``, ``stats["backend_reason"]`` and
-``stats["attempts"]``:
-
-1. TetGen (exact: the constrained faces are the input triangles) when it is installed and every
-   surface is closed and consistently oriented. TetGen runs in a child process; a refusal (for
-   example a self-intersection), a failure to preserve the surface, or a crash (a signal) moves
-   on to step 2.
-2. fTetWild (pytetwild) otherwise: it accepts self-intersections, open surfaces, non-manifold
-   edges and overlapping objects, and keeps the surface within its envelope; the measured error
-   is recorded in ``stats["surface_error"]``.
-
-Repairs made before either path (``repair=True``, the default for ``"auto"``): exactly duplicated
-vertices are merged, zero-area and repeated triangles are removed, and a closed surface whose
-faces are inconsistently oriented or inside out is re-oriented. Each is counted in
-``stats["repairs"]``.
+Dirty input that a mesher would refuse or mislabel is often only slightly dirty: exactly
+duplicated vertices are merged, zero-area and repeated triangles are removed, and a closed surface
+whose faces are inconsistently oriented or inside out is re-oriented. Each repair is counted per
+surface in ``stats["repairs"]``; with ``repair=False`` the surfaces are only loaded and checked.
 """
 from __future__ import annotations
 
@@ -25,6 +14,8 @@ from .surfaces import (DEGENERATE_AREA_REL, InputError, Surface, _edge_closed, l
 
 
 def _repair_surface(s: Surface) -> tuple[Surface, dict]:
+    """``s`` without degenerate or repeated triangles and, when closed, oriented outwards; and
+    what was repaired (``{}``: nothing)."""
     import trimesh
 
     rep = {}
@@ -69,9 +60,7 @@ def prepare_surfaces(surfaces, *, repair: bool):
     """
     import trimesh
 
-    if isinstance(surfaces, (str, trimesh.Trimesh, Surface)) or hasattr(surfaces, "__fspath__"):
-        items = [surfaces]
-    elif isinstance(surfaces, tuple) and len(surfaces) == 2 and hasattr(surfaces[0], "shape"):
+    if isinstance(surfaces, (str, trimesh.Trimesh, Surface)) or hasattr(surfaces, "__fspath__") or isinstance(surfaces, tuple) and len(surfaces) == 2 and hasattr(surfaces[0], "shape"):
         items = [surfaces]
     else:
         items = list(surfaces)
@@ -89,36 +78,3 @@ def prepare_surfaces(surfaces, *, repair: bool):
             repairs[s.name] = rep
         out.append(s)
     return out, repairs
-
-
-def build_auto(surfaces, domain, options, isolate, progress):
-    """Try the exact path, fall back to the robust one; return (mesh, stats extra)."""
-    from .build import (BackendCrash, BackendError, _build_ftetwild, _build_tetgen,
-                        has_tetgen)
-    from .tetmesh import TetMeshError
-
-    attempts = []
-    open_names = [s.name for s in surfaces if not s.closed]
-    if not has_tetgen():
-        reason = "tetgen is not installed (pip install 'deformtet[tetgen]' for the exact path)"
-    elif open_names:
-        reason = f"surface(s) {open_names} are open or non-manifold; tetgen needs closed input"
-    else:
-        try:
-            mesh, extra = _build_tetgen(surfaces, domain, options, isolate, progress)
-            extra.update({"backend": "tetgen", "backend_reason": "clean closed input: exact path",
-                          "attempts": [{"backend": "tetgen", "ok": True}]})
-            return mesh, extra
-        except BackendCrash as exc:
-            reason = f"tetgen crashed ({exc.signal_name})"
-            attempts.append({"backend": "tetgen", "ok": False, "error": str(exc)})
-        except (BackendError, TetMeshError, InputError) as exc:
-            reason = f"tetgen failed: {str(exc)[:300]}"
-            attempts.append({"backend": "tetgen", "ok": False, "error": str(exc)[:1000]})
-    fopts = {k: v for k, v in options.items() if k not in ("quality", "minratio",
-                                                            "mindihedral", "switches")}
-    mesh, extra = _build_ftetwild(surfaces, domain, fopts, isolate, progress)
-    attempts.append({"backend": "ftetwild", "ok": True})
-    extra.update({"backend": "ftetwild", "backend_reason": reason + "; used ftetwild",
-                  "attempts": attempts})
-    return mesh, extra

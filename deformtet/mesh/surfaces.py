@@ -157,7 +157,7 @@ def load_surface(obj, name: str | None = None, *, merge_vertices: bool = True,
         raise InputError(
             f"{label} has {int(degenerate.sum())} degenerate (zero-area) triangles (first: face "
             f"{int(np.flatnonzero(degenerate)[0])}); remove them (e.g. "
-            "deformtet.surfaces.remove_degenerate(...) or trimesh's "
+            "deformtet.mesh.surfaces.remove_degenerate(...) or trimesh's "
             "mesh.update_faces(mesh.nondegenerate_faces())) and try again"
         )
     return Surface(vertices, faces, name, _edge_closed(faces))

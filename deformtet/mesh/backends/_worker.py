@@ -1,15 +1,22 @@
 """Runs a native mesher in a child process, so that its crash cannot kill the caller.
 
-Run as a script: ``python _backend_worker.py IN.npz OUT.npz``. It imports only numpy, json and
+Run as a script: ``python _worker.py IN.npz OUT.npz``. It imports only numpy, json and
 the one backend it runs (never the deformtet package), reads the PLC and options from IN.npz and
 writes ``points``/``tets`` (or ``error``) to OUT.npz.
 """
 from __future__ import annotations
 
-import json
 import os
-import signal
 import sys
+
+if __name__ == "__main__":
+    # Run as a script, this file's folder is on sys.path; it holds deformtet's tetgen.py, which
+    # would shadow the tetgen package.
+    _HERE = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
+
+import json
+import signal
 import traceback
 
 import numpy as np
