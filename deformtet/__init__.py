@@ -12,8 +12,7 @@ the order data flows through them (``docs/architecture.md``):
 - ``render``: the camera and the one render driver for every accelerator;
 - ``pipeline``: scene scripts, the frame loop, the inversion policy, checks, CLI, viewer.
 """
-__version__ = "0.1.0"
-
+from ._version import __version__  # noqa: E402
 from ._kernel_cache import check_kernel_cache as _check_kernel_cache  # noqa: E402
 
 _check_kernel_cache()  # numba's cache misses edits of a kernel's callees in other modules

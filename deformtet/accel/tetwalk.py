@@ -30,10 +30,13 @@ from ._kernels.walk_signs import ST_CAP, ST_LOST, ST_MISS
 from .base import Accelerator, CameraRays, Hits, SurfaceHits, TraversalCounters
 from .culls import (NO_KDOP, NO_MASKS, check_precision, default_masks, kdop_bounds,
                     tile_prefixes)
-from .locate import as_points, locate, origin_tets  # noqa: F401  (locate re-exported)
-from .tiles import PREFIX_TILE, corner_rows, prefix_tile_of_ray, tile_corners
-from .walkframe import (F32_MAX_ROUNDING_REL, Float32Check, WalkFrame,  # noqa: F401
-                        check_fallback, check_float32)
+from .locate import as_points, locate, origin_tets
+from .tiles import PREFIX_TILE, prefix_tile_of_ray, tile_corners
+from .walkframe import (F32_MAX_ROUNDING_REL, Float32Check, WalkFrame, check_fallback,
+                        check_float32)
+
+__all__ = ["TetWalk", "WalkOptions", "TraceResult", "intersect", "locate", "check_float32",
+           "Float32Check", "F32_MAX_ROUNDING_REL", "DEFAULT_STEP_CAP", "Culls", "trace_rays"]
 
 #: Guard against cycles (only a tet inverted by rounding could create one).  A ray through a
 #: mesh of m well-shaped tets visits on the order of m**(1/3) of them.

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from .backends.ftetwild import FTETWILD_DEFAULTS
 from .backends.tetgen import TETGEN_MINDIHEDRAL, TETGEN_MINRATIO, TETGEN_SMOOTH_PASSES
 from .domain import BOX_CELL_REL

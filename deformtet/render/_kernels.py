@@ -1,10 +1,9 @@
-"""Per-pixel kernels (private; flat arrays): camera directions, normals, light directions, the
-lit mask, shadow-ray starts and Lambert shading (for the walk, the surface terms in one pass
-and the shading fused with the return from tile order to pixel order).
+"""Per-pixel kernels (private; flat arrays): camera directions, normals, light directions and
+Lambert shading; for the render driver, the surface terms of every accelerator's hits in one
+pass, and the shading fused with the return from tile order to pixel order.
 
 One pass per quantity over all pixels in ``prange``, instead of numpy expressions that each
-allocate and sweep the (r, 3) arrays: at 512 x 512 the numpy version cost about 50 ms of a
-frame, as much as a third of the walk.
+allocate and sweep the (r, 3) arrays (which cost as much as the walk itself at 512 x 512).
 """
 import math
 
@@ -156,7 +155,7 @@ def shade_to_pixels(order, face, normals, ldir, lit, visible, use_visible, sid, 
 
 @nb.njit(parallel=True, cache=True)
 def surface_terms(face, bary, vid, pts, points, faces, dirs, light, normals, ldir, lit):
-    """Per ray i of a walk: normals[i] (:func:`facing_normals`) and ldir[i] (the unit direction
+    """Per ray i: normals[i] (:func:`facing_normals`) and ldir[i] (the unit direction
     from the hit point, sum_k bary[i, k] pts[vid[i, k]], to the light) and lit[i] (a hit whose
     viewer-facing normal faces the light), in one pass.  For a miss only lit[i] (False) is
     written: its normals and ldir rows are never read (``shade_to_pixels`` gives it the
@@ -226,32 +225,3 @@ def pinhole_directions_at(fwd, right, up, xs, ys, pixels, out):
         i = pixels[k] // w
         j = pixels[k] - i * w
         out[k, 0], out[k, 1], out[k, 2] = _pinhole(fwd, right, up, xs[j], ys[i])
-
-
-@nb.njit(parallel=True, cache=True)
-def lit_mask(face, normals, ldir, out):
-    """out[i]: ray i hit a surface whose (viewer-facing) normal faces the light."""
-    for i in nb.prange(len(face)):
-        out[i] = face[i] >= 0 and (normals[i, 0] * ldir[i, 0] + normals[i, 1] * ldir[i, 1]
-                                   + normals[i, 2] * ldir[i, 2]) > 0.0
-
-
-@nb.njit(parallel=True, cache=True)
-def shadow_starts(idx, bary, vid, pts, light, bary_min, out_o, out_d, out_dist):
-    """Shadow ray k of pixel idx[k]: origin on its hit triangle with every barycentric at least
-    bary_min (renormalised), unit direction and distance to the light."""
-    for k in nb.prange(len(idx)):
-        i = idx[k]
-        b0 = max(bary[i, 0], bary_min)
-        b1 = max(bary[i, 1], bary_min)
-        b2 = max(bary[i, 2], bary_min)
-        s = b0 + b1 + b2
-        b0 /= s
-        b1 /= s
-        b2 /= s
-        a = vid[i, 0]
-        b = vid[i, 1]
-        c = vid[i, 2]
-        for q in range(3):
-            out_o[k, q] = b0 * pts[a, q] + b1 * pts[b, q] + b2 * pts[c, q]
-        _toward(light, out_o, k, out_d, out_dist, k)

@@ -19,12 +19,17 @@ import numpy as np
 from ..accel.base import Accelerator, CameraRays, TraversalCounters
 from ..accel.culls import camera_view
 from ..accel.tetwalk import DEFAULT_OPTIONS, TetWalk, WalkOptions
-from ..accel.tiles import PREFIX_TILE, TILE, tile_order, tile_order_writable  # noqa: F401
+from ..accel.tiles import PREFIX_TILE, TILE, tile_order, tile_order_writable
 from . import _kernels as _sk
 from .colormap import DEFAULT_COST_VMAX, cost_to_rgb
-from .shading import (AMBIENT, BACKGROUND, GAMMA, PALETTE, BACKGROUND_ARRAY,  # noqa: F401
-                      GAMMA_THRESHOLDS, PALETTE_ARRAY, PointLight, _as_light, default_light,
-                      facing_normals, light_directions, shade)
+from .shading import (AMBIENT, BACKGROUND, BACKGROUND_ARRAY, GAMMA, GAMMA_THRESHOLDS, PALETTE,
+                      PALETTE_ARRAY, PointLight, _as_light, default_light, facing_normals,
+                      light_directions, shade)
+
+#: The render room's public names (the shading's and the tile order's re-exported here).
+__all__ = ["RenderResult", "render", "PointLight", "default_light", "facing_normals",
+           "light_directions", "shade", "AMBIENT", "BACKGROUND", "GAMMA", "PALETTE", "TILE",
+           "PREFIX_TILE", "tile_order", "DEFAULT_COST_VMAX"]
 
 
 @dataclass(frozen=True)

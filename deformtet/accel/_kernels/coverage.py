@@ -49,15 +49,15 @@ def _coverage(P, F, M, eye, B, tx, ty, w, h, rel, nth, tile, ptile, out, act):
     1 when a kept triangle reaches the eye's plane (nothing may be culled; out is then
     meaningless).
 
-    out's order: tile 0, row-major pixels; otherwise render's tile order of the rays
-    (``render.tile_order``: tile x tile tiles row by row, pixels row by row inside a tile).
+    out's order: tile 0, row-major pixels; otherwise the render driver's tile order of the rays
+    (``accel.tiles.tile_order``: tile x tile tiles row by row, pixels row by row inside a tile).
     With ptile > 0 (tile a multiple of it), act (zeroed, one entry per ptile x ptile tile, row
     by row) gets 1 for the tiles holding a marked pixel.
 
     One chunk of triangles per thread (every nth triangle, so that the chunks share the back
-    faces the mode test skips and the front faces it keeps alike: on the benchmark's frame
-    on two threads 1.38 against 1.52 ms for contiguous halves, scratch medians of 15), each
-    marking its own row-major image, then an OR of the images, copied in out's order by bands of tile rows in parallel: the tile order's positions
+    faces the mode test skips and the front faces it keeps alike, which beat contiguous runs on
+    ``bench/bench_walk.py``), each marking its own row-major image, then an OR of the images,
+    copied in out's order by bands of tile rows in parallel: the tile order's positions
     and the ptile flags come from the loop counters (no index array to read, and no two threads
     write one byte of out or act; a gather through an index array cost a pass over it); nth:
     the number of chunks.

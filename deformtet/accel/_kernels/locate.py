@@ -81,9 +81,9 @@ def _orient_codes_f32(R2, P32, codes):
 
     The float32 coordinates are exact float64 numbers, so this is the orientation of the mesh the
     float32 walk actually walks: +1 / -1 certified, 2 exactly zero, 0 undecided by the filter
-    (``predicates._orient_filter_one``).  Returns the number of tets not certified positive.
-    Flat arrays with unsigned indices, as in the walk; serial: one pass over the layout costs
-    about 4 ms for 300,000 tets, and a parallel loop only paid off on an idle machine.
+    (``exact.predicates.orient_filter_one``).  Returns the number of tets not certified positive.
+    Flat arrays with unsigned indices, as in the walk; serial: a parallel loop paid off only on
+    an idle machine (``docs/perf-log.md``).
     """
     R = R2.ravel()
     P = P32.ravel()
@@ -109,8 +109,7 @@ def _orient_codes_f32(R2, P32, codes):
 @nb.njit(cache=True, error_model="numpy")
 def _translated(P, o):
     """P - o for points P (m, 3) float64 and a point o (3,): the same rounded differences as
-    numpy's broadcast subtraction, without its per-row loop of three (for 40,056 points, the
-    two alternated with fresh outputs: 0.20-0.22 against 0.36-0.38 ms)."""
+    numpy's broadcast subtraction, without its per-row loop of three."""
     out = np.empty_like(P)
     ox, oy, oz = o[0], o[1], o[2]
     for i in range(P.shape[0]):
@@ -124,9 +123,9 @@ def _translated(P, o):
 def _eye_clear(P, R2, t, e, rel):
     """Whether point e (3,) lies inside tet t (records R2, points P (m, 3) float64) farther from
     each face's plane than ``rel`` times the largest |coordinate| of e and t's vertices (see
-    ``trace._eye_clear_of_its_tet``): the formula of the numpy code it replaced, without its
-    small-array calls (about 0.1 ms a frame); not bit for bit, since numpy's norm and dot may
-    round differently by a few units of roundoff, far below the tolerance."""
+    ``culls.eye_clear_of_its_tet``): the cross product, norm and dot product written out
+    (small numpy calls would cost more than the test).  Its roundings may differ from numpy's
+    by a few units of roundoff, far below the tolerance."""
     amax = max(abs(e[0]), abs(e[1]), abs(e[2]))
     for q in range(4):
         v = R2[t, q]

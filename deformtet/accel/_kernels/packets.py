@@ -56,11 +56,9 @@ from .walk_signs import (_FV1, _FV2, _FVA, _U1, _U2, _U3, _U4, _U8, ST_CAP, ST_H
                          _side, _world_eye)
 
 #: Lanes per vector (8 float64 = one 512-bit register; LLVM splits it where vectors are
-#: narrower) and independent vector groups advanced in one step.  GROUPS = 3 measured best
-#: (scratch, render()'s camera rays of the benchmark's frame, each count compiled as its own
-#: module, alternated, medians of 25, time relative to the scalar walk's: 3, 4 and 5 groups
-#: 0.738, 0.735 and 0.736 on one thread, 0.701, 0.784 and 0.807 on two; 2 groups were
-#: 0.88-0.93 in earlier, single-buffered runs).
+#: narrower) and independent vector groups advanced in one step: three groups hide the
+#: latency of one group's loads behind the others' arithmetic; 3 was the best of 2-5 on the
+#: camera rays of ``bench/bench_walk.py`` on one and two threads (``docs/perf-log.md``).
 W = 8
 GROUPS = 3
 LANES = W * GROUPS
@@ -495,7 +493,7 @@ def _packet_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignor
                         continue
                     # the set-up below repeats _trace_chunk's (start, k-DOP, entry face, exit
                     # from the start tet): the same steps as shared inlined helpers made both
-                    # kernels about 7% slower (alternated bench runs), so each keeps its copy
+                    # kernels slower (docs/perf-log.md), so each keeps its copy
                     kx, ky, kz, sx, sy, sz = _ray_frame(dirs[i, 0], dirs[i, 1], dirs[i, 2])
                     ukx = np.uint64(kx)
                     uky = np.uint64(ky)

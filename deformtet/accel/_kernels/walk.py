@@ -15,10 +15,9 @@ from .kdop import N_KDOP, _kdop_miss, _kdop_offsets, _ray_cull_mask
 
 #: Rays per parallel task of ``_trace_rays`` (``_chunk_size``): at most this many, halved down
 #: to ``_CHUNK_MIN`` while the rays would give fewer than ``_CHUNKS_PER_THREAD`` tasks per
-#: thread.  Each task is a call of ``_trace_chunk`` (about 120-230 ns of its own); on the
-#: benchmark's frame, 1,024 rays per task took 0.96x the trace time of 64 on one and on two
-#: threads (256 tasks against 4,096; scratch, the kernel's variants alternated, medians of
-#: 15-21).
+#: thread.  Each task is a call of ``_trace_chunk`` with a fixed cost of its own, so large
+#: tasks win while every thread still gets several (chosen on ``bench/bench_walk.py``,
+#: ``docs/perf-log.md``).
 _CHUNK = 1024
 _CHUNK_MIN = 64
 _CHUNKS_PER_THREAD = 8
@@ -160,7 +159,7 @@ def _hit_values(i0, X0, Y0, z0, i1, X1, Y1, z1, i2, X2, Y2, z2, t_max_i):
     """(status, t, barycentrics) of a walk that reached a constrained face (i0, i1, i2), from
     its projected coordinates and its vertices' depths along the ray (z = s_z (p_kz - o_kz)):
     its distance and barycentrics from the face's edge values; beyond t_max_i a miss at
-    infinity (its barycentrics kept, as before this helper).  No array arguments (see
+    infinity (its barycentrics kept).  No array arguments (see
     ``_write_ray``)."""
     th, bp, bq, br = _hit(i0, X0, Y0, z0, i1, X1, Y1, z1, i2, X2, Y2, z2)
     if th < 0.0:
@@ -209,8 +208,8 @@ def _trace_chunk(R2, NB, pts2, exact32, origins, dirs, start, start_face, ignore
     for ii in range(lo, hi):
         i = seq[ii]
         if use_cv and CV[i] == 0:  # no constrained triangle covers the ray's pixel: a miss
-            # (only the outputs a miss is read for: these are most of the camera rays, and the
-            # other four arrays' writes cost about 1 ms per 180,000 rays)
+            # (only the outputs a miss is read for: these are most of the camera rays, and
+            # writing the other four arrays would cost a pass over them)
             out_t[i] = np.inf
             out_face[i] = -1
             out_steps[i] = 0
