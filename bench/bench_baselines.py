@@ -1,17 +1,29 @@
 """Benchmark of the per-frame baselines: SAH kd-tree build + trace, and Embree copy + build + trace.
 
+    PYTHONPATH=. python bench/bench_baselines.py            # full (several minutes)
+    PYTHONPATH=. python bench/bench_baselines.py --quick    # 52k only, 256 x 256, 3 reps
+        [--size N] [--reps R] [--all-variants] [--json F]
+
+The baselines rebuild their structure every frame (a deforming mesh has new vertex positions),
+so their time to an image is build + trace; this measures both, for the kd-tree
+(``deformtet.KdTree.from_triangles(v, f, method=..., clip=...)``, build time
+``tree.timings["update"]``) and Embree (``deformtet.EmbreeBVH.from_triangles(v, f,
+robust=...)``, ``timings["copy"]`` + ``timings["build"]``), on the same triangles and the same
+rays.
+
 Models: armadillo.off (52k triangles) and 4x and 16x midpoint-subdivided copies (about 208k and
 832k triangles, trimesh.remesh.subdivide). Rays: 512 x 512 primary rays (pixel centres) of a
 pinhole camera in front of the model, framed so that the model's bounding box fills the view.
 
-Every number is a median over ``--reps`` repetitions after a warm-up (numba compilation and the
-first Embree device are excluded). The script runs itself twice, in child processes: once pinned
-to one CPU with ``numba.set_num_threads(1)`` (so Embree's TBB build also uses one thread), once
-with all CPUs; the tables show both side by side. "embree" is built with the robust flag (the
-one used for comparisons), "embree fast" without it.
-
-    PYTHONPATH=. python bench/bench_baselines.py            # full (several minutes)
-    PYTHONPATH=. python bench/bench_baselines.py --quick    # 52k only, 256 x 256, 3 reps
+Every number is a median over ``--reps`` repeats after a warm-up (numba compilation and the
+first Embree device are excluded); inside each repeat every configuration (each kd variant,
+"embree", "embree fast") is built and traced once, in turn, so a disturbance of a shared
+machine hits them alike.  A trace is timed on its freshly built structure after one untimed
+trace.  Embree's trace time is its query (with the float32 copy of the rays); the float64
+refinement of its t is reported apart.  The script runs itself twice, in child processes: once
+pinned to one CPU with ``numba.set_num_threads(1)`` (so Embree's TBB build also uses one
+thread), once with all CPUs; the tables show both side by side. "embree" is built with the
+robust flag (the one used for comparisons), "embree fast" without it.
 
 With one thread the kd-tree is built serially; with all threads the top of the tree is built
 serially and the subtrees concurrently (the same tree). Embree builds with TBB.
@@ -21,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -65,14 +78,48 @@ def models(quick):
     return out
 
 
-def median_time(fn, reps):
-    ts = []
-    out = None
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)), out
+def kd_config(v, f, o, d, method, clip):
+    """One repeat of a kd-tree variant: build (``timings["update"]``), then trace the camera
+    rays (wall time of ``intersect``; a first, untimed trace touches the new tree's pages)."""
+    from deformtet.accel.kdtree import KdTree
+
+    tree = KdTree.from_triangles(v, f, method=method, clip=clip)
+    tree.intersect(o, d)
+    t0 = time.perf_counter()
+    hits = tree.intersect(o, d)
+    return {"build_s": tree.timings["update"], "trace_s": time.perf_counter() - t0,
+            "stats": tree.stats, "hits": hits}
+
+
+def embree_config(v, f, o, d, robust, threads):
+    """One repeat of Embree: copy + build (``timings["copy"]``, ``["build"]``), then trace the
+    camera rays (``timings["trace"]``: the query with the float32 copy of the rays; the float64
+    refinement of t, ``timings["refine"]``, is reported apart)."""
+    from deformtet.accel.embree import EmbreeBVH
+
+    es = EmbreeBVH.from_triangles(v, f, robust=robust, n_threads=threads)
+    copy_s, build_s = es.timings["copy"], es.timings["build"]
+    es.intersect(o, d)
+    hits = es.intersect(o, d)
+    return {"copy_s": copy_s, "build_s": build_s, "trace_s": es.timings["trace"],
+            "refine_s": es.timings["refine"], "hits": hits}
+
+
+def kd_record(runs, reps):
+    """The JSON record of a kd variant: medians over the repeats, tree and traversal figures of
+    the last one (the same tree every repeat)."""
+    last = runs[-1]
+    st, h = last["stats"], last["hits"]
+    hit = h.face >= 0
+    return dict(
+        build_s=float(np.median([r["build_s"] for r in runs])), build_reps=reps,
+        trace_s=float(np.median([r["trace_s"] for r in runs])), nodes=st.n_nodes,
+        leaves=st.n_leaves, refs_per_tri=st.references_per_triangle, depth=st.max_depth,
+        depth_limit=st.depth_limit, depth_limited_leaves=st.n_depth_limited,
+        sah_cost=st.sah_cost, nodes_per_ray=float(h.cost.mean()),
+        tests_per_ray=h.counters.mean_tri_tests, hit_fraction=float(hit.mean()),
+        nodes_per_hit_ray=float(h.cost[hit].mean()),
+        tests_per_hit_ray=float(h.counters.tri_tests[hit].mean()))
 
 
 def child(args):
@@ -80,18 +127,18 @@ def child(args):
 
     threads = args.threads
     numba.set_num_threads(threads)
-    from deformtet.accel.embree import EmbreeScene, has_embree
-    from deformtet.accel.kdtree import KdTree
+    from deformtet.accel.embree import has_embree
 
-    # warm-up: compile every kernel on a small mesh
+    # warm-up: compile every kernel and make the first Embree device on a small mesh
     import trimesh
     s = trimesh.creation.icosphere(2)
-    o, d = camera_rays(s.vertices, 8)
+    sv, sf = np.asarray(s.vertices, float), np.asarray(s.faces, np.int64)
+    o, d = camera_rays(sv, 8)
     for method, clip in VARIANTS.values():
-        KdTree.build(s.vertices, s.faces, method=method, clip=clip).intersect(o, d,
-                                                                              return_stats=True)
+        kd_config(sv, sf, o, d, method, clip)
     if has_embree():
-        EmbreeScene(s.vertices, s.faces).intersect(o, d)
+        for robust in (True, False):
+            embree_config(sv, sf, o, d, robust, threads)
 
     rows = []
     for name, v, f in models(args.quick):
@@ -99,49 +146,34 @@ def child(args):
         variants = list(VARIANTS)
         if len(f) > 100_000 and not args.all_variants:
             variants = ["sah+clip", "binned+clip"]
-        rec = {"model": name, "triangles": int(len(f)), "threads": threads, "kd": {},
-               "embree": None, "embree_fast": None}
-        for vname in variants:
-            method, clip = VARIANTS[vname]
-            build_reps = args.reps
-            tb, tree = median_time(lambda: KdTree.build(v, f, method=method, clip=clip),
-                                   build_reps)
-            tree.intersect(o, d)  # warm caches
-            tt, res = median_time(lambda: tree.intersect(o, d, return_stats=True), args.reps)
-            t, face, c = res
-            st = tree.stats
-            rec["kd"][vname] = dict(
-                build_s=tb, build_reps=build_reps, trace_s=tt, nodes=st.n_nodes,
-                leaves=st.n_leaves, refs_per_tri=st.references_per_triangle,
-                depth=st.max_depth, depth_limit=st.depth_limit,
-                depth_limited_leaves=st.n_depth_limited, sah_cost=st.sah_cost,
-                nodes_per_ray=c.mean_nodes, tests_per_ray=c.mean_tri_tests,
-                hit_fraction=float((face >= 0).mean()),
-                nodes_per_hit_ray=float(c.nodes[face >= 0].mean()),
-                tests_per_hit_ray=float(c.tri_tests[face >= 0].mean()))
-            rec["_face_" + vname] = face
-            del tree
+        configs = [(vname, lambda m=VARIANTS[vname]: kd_config(v, f, o, d, *m))
+                   for vname in variants]
         if has_embree():
-            for key, robust in (("embree", True), ("embree_fast", False)):
-                copies, builds, traces, refines = [], [], [], []
-                for _ in range(args.reps):
-                    es = EmbreeScene(v, f, robust=robust)
-                    copies.append(es.timings["copy"])
-                    builds.append(es.timings["build"])
-                es.intersect(o, d, n_threads=threads)
-                for _ in range(args.reps):
-                    te, fe = es.intersect(o, d, n_threads=threads)
-                    traces.append(es.timings["trace"])
-                    refines.append(es.timings["refine"])
-                ref = rec["_face_" + variants[0]]
-                rec[key] = dict(copy_s=float(np.median(copies)),
-                                build_s=float(np.median(builds)),
-                                trace_s=float(np.median(traces)),
-                                refine_s=float(np.median(refines)),
-                                agree_with_kd=float((fe == ref).mean()))
-                del es
-        for k in [k for k in rec if k.startswith("_face_")]:
-            del rec[k]
+            configs += [(key, lambda r=robust: embree_config(v, f, o, d, r, threads))
+                        for key, robust in (("embree", True), ("embree_fast", False))]
+        # every configuration once per repeat, in turn: a disturbance of the shared machine
+        # hits them alike, so the ratios of medians hold
+        runs = {key: [] for key, _ in configs}
+        for _ in range(args.reps):
+            for key, fn in configs:
+                out = fn()
+                if key.startswith("embree"):
+                    out["hits"] = out["hits"].face  # kept for the agreement with the kd-tree
+                runs[key].append(out)
+                if len(runs[key]) > 1:  # keep the last repeat's tree only
+                    runs[key][-2].pop("hits", None)
+                    runs[key][-2].pop("stats", None)
+        rec = {"model": name, "triangles": int(len(f)), "threads": threads,
+               "kd": {vname: kd_record(runs[vname], args.reps) for vname in variants},
+               "embree": None, "embree_fast": None}
+        ref = runs[variants[0]][-1]["hits"].face
+        for key in ("embree", "embree_fast"):
+            if key not in runs:
+                continue
+            rs = runs[key]
+            rec[key] = {k: float(np.median([r[k] for r in rs]))
+                        for k in ("copy_s", "build_s", "trace_s", "refine_s")}
+            rec[key]["agree_with_kd"] = float((rs[-1]["hits"] == ref).mean())
         rows.append(rec)
         print(f"[{threads} thread(s)] {name}: done", file=sys.stderr, flush=True)
     print(json.dumps(rows))
@@ -171,10 +203,17 @@ def fmt_ms(s):
     return f"{1e3 * s:8.1f}"
 
 
+def command_line() -> str:
+    """The command that produced this output (printed above the tables)."""
+    return "PYTHONPATH=. python " + shlex.join(["bench/bench_baselines.py", *sys.argv[1:]])
+
+
 def report(one, many, args):
     n_all = many[0]["threads"] if many else None
+    print(f"\ntables of: {command_line()}")
     print(f"\nRays: {args.size} x {args.size} primary rays, medians of {args.reps} runs; "
-          f"1 thread vs {n_all} threads; {os.cpu_count()} CPUs.\n")
+          f"1 thread vs {n_all} threads (configurations alternated in each repeat); "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}.\n")
     print("kd-tree build (1 thread) and quality (nodes and triangle tests per ray: all rays, "
           "then rays that hit)")
     print(f"{'model':15s} {'tris':>7s} {'variant':12s} {'build ms':>9s} {'Mtri/s':>7s} "
@@ -247,6 +286,7 @@ def main():
         child(args)
         return
     import numba
+    print(f"$ {command_line()}", flush=True)
     n_all = numba.config.NUMBA_NUM_THREADS
     one = run_child(args, 1)
     many = run_child(args, n_all)
