@@ -3,10 +3,12 @@
 Builds (or loads from the build cache) a constrained tetrahedralization of the shipped Armadillo
 inside its padded domain box, then for each field animates ALL tet vertices frame by frame with
 ``fields.advect`` (default step control, h |grad v| <= 0.5) and after every frame checks every
-tet's orientation exactly (``deformtet.predicates.orient_tets``). Reported per field:
+tet's orientation exactly (``deformtet.exact.predicates.orient_tets``). Reported per field:
 
 - ms / frame: median wall time of one frame's ``advect`` over all vertices (numba compilation
-  excluded: every kernel is warmed up first);
+  excluded: every kernel is warmed up first; the fields are advanced in turn inside each frame,
+  so a disturbance of a shared machine hits them alike and the time ratios printed below the
+  table hold);
 - steps / frame: median integrator steps per frame;
 - max |dV/V|: the largest relative change of any tet's signed volume after the first frame, and
   over all frames before the first inversion (the continuous flow preserves volume; straight-
@@ -26,40 +28,24 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import sys
 import time
 
 import numpy as np
 
+import deformtet as dt
 import fields
 from deformtet.exact.predicates import orient_tets
 
 
 def build_mesh():
-    """(points, tets, domain) of the Armadillo in its padded domain box."""
-    try:
-        from deformtet import tetrahedralize
-    except ImportError:  # pragma: no cover - before the builder existed
-        tetrahedralize = None
-    if tetrahedralize is not None:
-        mesh = tetrahedralize("armadillo.off", backend="tetgen", progress=False)
-        pts = mesh.points
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        return pts, mesh.tets.astype(np.int64), np.stack([lo, hi]), mesh.stats
-    import tetgen
-    import trimesh
-    from importlib.resources import files
-
-    m = trimesh.load(str(files("deformtet") / "data" / "armadillo.off"), process=False)
-    v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    pad = 0.25 * np.linalg.norm(hi - lo)
-    box = trimesh.creation.box(extents=hi - lo + 2 * pad)
-    box.apply_translation((lo + hi) / 2)
-    V = np.vstack([v, box.vertices])
-    F = np.vstack([f, box.faces + len(v)]).astype(np.int32)
-    pts, tets = tetgen.TetGen(V, F).tetrahedralize(switches="pq1.5Q")[:2]
-    return pts, tets.astype(np.int64), np.stack([lo - pad, hi + pad]), {"backend": "tetgen"}
+    """(points, tets, domain, stats) of the Armadillo in its padded domain box (the library's
+    TetGen build, cached)."""
+    mesh = dt.tetrahedralize("armadillo.off", backend="tetgen", progress=False)
+    pts = mesh.points
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return pts, mesh.tets.astype(np.int64), np.stack([lo, hi]), mesh.stats
 
 
 def scenarios(model_lo, model_hi, domain):
@@ -98,41 +84,67 @@ def scenarios(model_lo, model_hi, domain):
     ], c, cube
 
 
-def run_field(field, method, pts, tets, times):
-    signs, det0, _ = orient_tets(pts, tets)
-    if (signs <= 0).any():
-        raise SystemExit("the rest mesh has non-positive tets")
-    # warm up (compile / load every kernel variant this run uses)
-    fields.advect(field, pts[:64], times[0], times[1], method=method)
-    fields.advect(field, pts, times[0], times[0] + 1e-9 * (times[1] - times[0]),
-                  method=method, n_steps=1)
-    p = pts
-    secs, steps = [], []
-    drift_first = None
-    max_drift = 0.0
-    first = None
-    inverted = []
-    for a, b in zip(times[:-1], times[1:]):
+class FieldRun:
+    """One field's animation of every tet vertex, advanced one frame at a time."""
+
+    def __init__(self, field, method, pts, tets, det0, times):
+        self.field, self.method, self.tets, self.times = field, method, tets, times
+        self.p = pts
+        self.det0 = det0
+        self.secs, self.steps, self.inverted = [], [], []
+        self.drift_first = None
+        self.max_drift = 0.0
+        self.first = None
+
+    def warm_up(self):
+        """Compile / load every kernel variant this run uses (not timed)."""
+        t = self.times
+        fields.advect(self.field, self.p[:64], t[0], t[1], method=self.method)
+        fields.advect(self.field, self.p, t[0], t[0] + 1e-9 * (t[1] - t[0]),
+                      method=self.method, n_steps=1)
+
+    def frame(self, a, b):
+        """Advance from time a to b (timed), then check every tet's orientation exactly."""
         t_start = time.perf_counter()
-        res = fields.advect(field, p, a, b, method=method, return_info=True)
-        secs.append(time.perf_counter() - t_start)
-        steps.append(res.n_steps)
-        p = res.points
-        signs, det, _ = orient_tets(p, tets)
+        res = fields.advect(self.field, self.p, a, b, method=self.method, return_info=True)
+        self.secs.append(time.perf_counter() - t_start)
+        self.steps.append(res.n_steps)
+        self.p = res.points
+        signs, det, _ = orient_tets(self.p, self.tets)
         bad = int((signs <= 0).sum())
-        inverted.append(bad)
-        drift = float(np.abs(det / det0 - 1.0).max())
-        if drift_first is None:
-            drift_first = drift
-        if bad and first is None:
-            first = (b, bad)
-        if first is None:
-            max_drift = max(max_drift, drift)
-    inverted_first_frame = first is not None and first[0] == times[1]
-    return {"ms": 1e3 * float(np.median(secs)), "steps": float(np.median(steps)),
-            "drift1": drift_first, "drift": None if inverted_first_frame else max_drift,
-            "first": first,
-            "inverted_end": inverted[-1], "inverted_max": max(inverted)}
+        self.inverted.append(bad)
+        drift = float(np.abs(det / self.det0 - 1.0).max())
+        if self.drift_first is None:
+            self.drift_first = drift
+        if bad and self.first is None:
+            self.first = (b, bad)
+        if self.first is None:
+            self.max_drift = max(self.max_drift, drift)
+
+    def result(self):
+        inverted_first_frame = self.first is not None and self.first[0] == self.times[1]
+        return {"ms": 1e3 * float(np.median(self.secs)), "steps": float(np.median(self.steps)),
+                "drift1": self.drift_first,
+                "drift": None if inverted_first_frame else self.max_drift,
+                "first": self.first, "inverted_end": self.inverted[-1],
+                "inverted_max": max(self.inverted)}
+
+
+def run_fields(runs, times):
+    """Every field advanced frame by frame, the fields in turn inside each frame (a disturbance
+    of the shared machine hits them alike, so the ratios of medians hold)."""
+    for run in runs:
+        run.warm_up()
+    for a, b in zip(times[:-1], times[1:]):
+        for run in runs:
+            run.frame(a, b)
+    return [run.result() for run in runs]
+
+
+def command_line(argv) -> str:
+    """The command that produced this output (printed above the table)."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    return "PYTHONPATH=. python " + shlex.join(["bench/bench_fields.py", *args])
 
 
 def main(argv=None):
@@ -141,6 +153,8 @@ def main(argv=None):
     ap.add_argument("--t-end", type=float, default=2.0)
     ap.add_argument("--only", default="", help="comma-separated field names")
     args = ap.parse_args(argv)
+    cmd = command_line(argv)
+    print(f"$ {cmd}")
 
     t0 = time.perf_counter()
     pts, tets, domain, stats = build_mesh()
@@ -157,19 +171,25 @@ def main(argv=None):
           f"{__import__('numba').get_num_threads()}")
     rows, c, cube = scenarios(model_lo, model_hi, domain)
     only = {s.strip() for s in args.only.split(",") if s.strip()}
-    print()
-    print("| field | setup (c center, R half diagonal of the model) | method | ms / frame | "
-          "steps / frame | max abs dV/V, frame 1 | max abs dV/V before inversion | "
-          "first inversion: t (tets) | most inverted | inverted at t_end |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    results = {}
+    chosen = []
+    signs, det0, _ = orient_tets(pts, tets)
+    if (signs <= 0).any():
+        raise SystemExit("the rest mesh has non-positive tets")
     for name, setup, field, method in rows:
         if only and name not in only and name.split(" ")[0] not in only:
             continue
         if field is None:  # LeVeque: period = the animation length
             field = fields.LeVeque(center=c, radius=cube, period=args.t_end)
             setup = f"cube half side {cube:.1f} around c, strength 1, period T = {args.t_end}"
-        r = run_field(field, method, pts, tets, times)
+        chosen.append((name, setup, method, FieldRun(field, method, pts, tets, det0, times)))
+    out = run_fields([run for *_, run in chosen], times)
+    print(f"\ntable of: {cmd}")
+    print("| field | setup (c center, R half diagonal of the model) | method | ms / frame | "
+          "steps / frame | max abs dV/V, frame 1 | max abs dV/V before inversion | "
+          "first inversion: t (tets) | most inverted | inverted at t_end |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    results = {}
+    for (name, setup, method, _), r in zip(chosen, out):
         results[(name, method)] = r
         first = "none" if r["first"] is None else f"{r['first'][0]:.3g} ({r['first'][1]})"
         print(f"| {name} | {setup} | {method} | {r['ms']:.1f} | {r['steps']:.0f} | "
