@@ -146,10 +146,11 @@ def child(args):
         variants = list(VARIANTS)
         if len(f) > 100_000 and not args.all_variants:
             variants = ["sah+clip", "binned+clip"]
-        configs = [(vname, lambda m=VARIANTS[vname]: kd_config(v, f, o, d, *m))
+        mesh_rays = (v, f, o, d)
+        configs = [(vname, lambda m=VARIANTS[vname], a=mesh_rays: kd_config(*a, *m))
                    for vname in variants]
         if has_embree():
-            configs += [(key, lambda r=robust: embree_config(v, f, o, d, r, threads))
+            configs += [(key, lambda r=robust, a=mesh_rays: embree_config(*a, r, threads))
                         for key, robust in (("embree", True), ("embree_fast", False))]
         # every configuration once per repeat, in turn: a disturbance of the shared machine
         # hits them alike, so the ratios of medians hold
