@@ -16,12 +16,14 @@ import os
 
 #: The package's modules that define numba kernels, as paths relative to the package without
 #: ``.py`` (their cache files start with the file's stem and a dot).
-KERNEL_MODULES = ("accel/_kernels/coverage", "accel/_kernels/kdtree",
-                  "accel/_kernels/kdtree_binned", "accel/_kernels/kdtree_common",
-                  "accel/_kernels/kdtree_sweep", "accel/_kernels/kdtree_trace",
-                  "accel/_kernels/packets", "accel/_kernels/raytri", "accel/_kernels/walk",
-                  "exact/predicates", "exact/validate", "mesh/metrics", "mesh/smoothing",
-                  "mesh/winding", "render/_kernels")
+KERNEL_MODULES = ("accel/_kernels/coverage", "accel/_kernels/hitpoints", "accel/_kernels/kdop",
+                  "accel/_kernels/kdtree", "accel/_kernels/kdtree_binned",
+                  "accel/_kernels/kdtree_common", "accel/_kernels/kdtree_sweep",
+                  "accel/_kernels/kdtree_trace", "accel/_kernels/locate",
+                  "accel/_kernels/packets", "accel/_kernels/raytri", "accel/_kernels/tiles",
+                  "accel/_kernels/walk", "accel/_kernels/walk_signs", "exact/predicates",
+                  "exact/validate", "mesh/metrics", "mesh/smoothing", "mesh/winding",
+                  "render/_kernels")
 STAMP_NAME = "deformtet-kernels.sha1"
 
 
