@@ -3,8 +3,8 @@ with numba's bounds checking on (``NUMBA_BOUNDSCHECK=1``, its own empty cache, s
 is compiled with the checks).  The shipped kernels run without checks, so an out-of-bounds read
 that an optimisation happens to remove (an early-exit test on an empty mask array, say) would
 otherwise go unseen.  The render's camera rays take the packet walk, whose numba-level indexing
-is checked too (the loads in its LLVM IR are not; see ``_packet_kernels``).  float64 only: the
-float32 paths compile the same indexing (about 35 s more)."""
+is checked too (the loads in its LLVM IR are not; see ``accel/_kernels/packets.py``).  float64
+only: the float32 paths compile the same indexing (about 35 s more)."""
 import os
 import subprocess
 import sys
@@ -12,7 +12,7 @@ import textwrap
 
 SCRIPT = textwrap.dedent("""
     import numpy as np
-    from deformtet import TetMesh, intersect, render
+    from deformtet import TetMesh, WalkOptions, intersect, render
     from deformtet.accel import tetwalk as trace
     from deformtet.render.camera import Camera
     from deformtet.study.extremes import kuhn_lattice
@@ -25,18 +25,18 @@ SCRIPT = textwrap.dedent("""
     d = rng.normal(size=(500, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     for early_exit in (True, False):  # with the masks, and with none (an empty array)
-        r = intersect(mesh, o, d, early_exit=early_exit)
+        r = intersect(mesh, o, d, options=WalkOptions(early_exit=early_exit))
         assert r.lost == 0 and (r.face >= 0).any()
     eye = np.array([3.0, 3.2, 5.7])
     for kdop in (True, False):  # one origin: the eye's frame; no k-DOP: with the masks
-        r = intersect(mesh, eye, d, kdop=kdop)
+        r = intersect(mesh, eye, d, options=WalkOptions(kdop=kdop))
         assert r.lost == 0 and (r.face >= 0).any()
     cam = Camera([3.0, 3.2, 5.7], [3.0, 3.0, 3.0], fov_deg=50, width=24, height=24)
     packets = trace._pk._trace_packets
     calls = []
     trace._pk._trace_packets = lambda *a: calls.append(1) or packets(*a)
     for coverage in (True, False):  # the kept camera rays; all, with the k-DOP cull
-        img = render(mesh, cam, coverage=coverage)
+        img = render(mesh, cam, options=WalkOptions(coverage=coverage))
         assert img.lost == 0 and (img.face >= 0).any() and img.counters["shadow_rays"] > 0
     assert calls  # the camera rays took the packet walk
     print("bounds ok")

@@ -80,7 +80,8 @@ def test_bad_camera_is_a_clear_error(kwargs, match):
 
 def test_directions_of_chosen_pixels_are_the_same_rows():
     """directions(pixels): the rows of the full array for those pixels, bit for bit, in their
-    order (render traces camera rays in tile order from it, every other renderer from rays())."""
+    order (the render driver traces every accelerator's camera rays in tile order from it, and
+    accelerators compare rays by pixel)."""
     cam = Camera([0.3, -0.2, 4.0], [0.1, 0.0, 0.0], fov_deg=47, width=23, height=17)
     full = cam.directions()
     rng = np.random.default_rng(3)

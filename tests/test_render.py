@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from deformtet import TetMesh
+from deformtet import TetMesh, WalkOptions
+from deformtet.accel.base import Accelerator, Hits, TraversalCounters
 from deformtet.render.camera import Camera
 from deformtet.render.colormap import DEFAULT_COST_VMAX, cost_to_rgb
 from deformtet.render.driver import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
@@ -10,6 +11,7 @@ from deformtet.exact.predicates import orient3d_exact
 from deformtet.accel.tetwalk import intersect, locate
 
 from _meshes import two_boxes_mesh
+from _walk import start_tets, walk_frame
 
 
 def unit(v):
@@ -17,17 +19,28 @@ def unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-class BruteForce:
-    """Independent accelerator: every ray against every triangle (Moller & Trumbore 1997)."""
+class BruteForce(Accelerator):
+    """Independent accelerator: every ray against every triangle (Moller & Trumbore 1997), in
+    numpy, written apart from the package's own (``deformtet.BruteForce``)."""
 
-    def __init__(self, vertices, faces):
-        tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    name = "test brute force"
+
+    def __init__(self, mesh):
+        super().__init__(mesh)
+        self.update(mesh)
+
+    def update(self, mesh):
+        self.mesh = mesh
+        tri = np.asarray(mesh.points, dtype=np.float64)[np.asarray(mesh.surface_faces)]
         self.a, self.e1, self.e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
 
+    def bounds(self):
+        return self.mesh.bounds
+
     def intersect(self, origins, directions, t_max=None):
-        o_all = np.asarray(origins, dtype=np.float64)
         d_all = np.asarray(directions, dtype=np.float64)
         n = len(d_all)
+        o_all = np.broadcast_to(np.asarray(origins, dtype=np.float64).reshape(-1, 3), (n, 3))
         tm = np.full(n, np.inf) if t_max is None else np.broadcast_to(t_max, (n,))
         t_out = np.full(n, np.inf)
         f_out = np.full(n, -1, dtype=np.int64)
@@ -44,27 +57,37 @@ class BruteForce:
                 v = np.einsum("rfk,rfk->rf", d, q) * inv
                 t = np.einsum("rfk,fk->rf", q, self.e2) * inv
             ok = (np.abs(det) > 1e-14) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-            ok &= t <= tm[s:s + 128, None]
+            ok &= t < tm[s:s + 128, None]
             t = np.where(ok, t, np.inf)
             j = np.argmin(t, axis=1)
             tj = t[np.arange(len(j)), j]
             t_out[s:s + 128] = tj
             f_out[s:s + 128] = np.where(np.isfinite(tj), j, -1)
-        return t_out, f_out
+        return Hits(t=t_out, face=f_out, cost=None, counters=TraversalCounters(rays=n))
 
 
 class Counting(BruteForce):
-    """Reports fake per-ray counters, as a kd-tree does with return_stats=True."""
+    """Reports a per-ray cost that names the ray's pixel (``pixel % 200 + 1``, looked up from
+    its direction, bit for bit one of ``camera.directions()``), as a kd-tree reports nodes;
+    records the pixels it was asked for, in the order asked."""
 
-    class _C:
-        def __init__(self, nodes):
-            self.nodes = nodes
+    name = "counting"
 
-    def intersect(self, origins, directions, t_max=None, *, return_stats=False):
-        t, f = super().intersect(origins, directions, t_max)
-        if return_stats:
-            return t, f, self._C(np.arange(len(t), dtype=np.int32) % 200)
-        return t, f
+    def __init__(self, mesh, camera):
+        super().__init__(mesh)
+        self.pixel = {row.tobytes(): i for i, row in enumerate(camera.directions())}
+        self.calls = []
+
+    def _reports_cost(self):
+        return True
+
+    def intersect(self, origins, directions, t_max=None):
+        h = super().intersect(origins, directions, t_max)
+        px = np.array([self.pixel.get(np.asarray(r, np.float64).tobytes(), -1)
+                       for r in directions], np.int64)
+        self.calls.append(px)
+        return Hits(t=h.t, face=h.face, cost=(px % 200 + 1).astype(np.int32),
+                    counters=h.counters)
 
 
 @pytest.fixture(scope="module")
@@ -101,8 +124,7 @@ def walk_render(scene):
 
 @pytest.fixture(scope="module")
 def brute_render(scene):
-    return render(scene, CAM, light=LIGHT, accelerator=BruteForce(scene.points,
-                                                                  scene.surface_faces))
+    return render(scene, CAM, light=LIGHT, accelerator=BruteForce(scene))
 
 
 def test_result_contract(scene, walk_render):
@@ -144,6 +166,61 @@ def test_walk_matches_brute_force_accelerator(walk_render, brute_render):
     assert (w.shadowed == b.shadowed).mean() >= 0.995
     close = (np.abs(w.image.astype(int) - b.image.astype(int)) <= 1).all(axis=-1)
     assert close.mean() >= 0.995
+    # one driver: the same coverage cull for both, counted the same
+    assert w.counters["coverage_culled"] == b.counters["coverage_culled"] > 0
+    assert w.counters["accelerator"] == "tets"
+    assert b.counters["accelerator"] == "test brute force"
+    assert b.counters["precision_used"] == "float64" and (b.steps == -1).all()
+
+
+def _covered_pixels(mesh, camera, precision="float64"):
+    """(h * w,) bool: the row-major pixels the driver's coverage cull keeps."""
+    from deformtet.accel.culls import camera_view
+    from deformtet.accel.tiles import tile_order
+
+    h, w = camera.shape
+    view = camera_view(mesh, camera, precision)
+    covered = np.zeros(h * w, bool)
+    covered[tile_order(h, w)] = view.covered.astype(bool)
+    return covered
+
+
+def test_every_accelerator_runs_the_same_pipeline(scene, walk_render):
+    """render() with the walk, the kd-tree, the package's brute force, the test's own brute
+    force and Embree: the same coverage cull (the same rays culled, counted the same), the same
+    faces, and the same image wherever the faces and shadows agree; steps are tets or nodes
+    (0 for a culled ray), or -1 for an accelerator that reports no cost."""
+    import deformtet as dt
+
+    accs = [dt.KdTree(scene), dt.BruteForce(scene), BruteForce(scene)]
+    if dt.has_embree():
+        accs.append(dt.EmbreeBVH(scene))
+    w = walk_render
+    covered = _covered_pixels(scene, CAM).reshape(CAM.shape)
+    assert 0 < covered.sum() < covered.size
+    assert w.counters["coverage_culled"] == int((~covered).sum())
+    assert (w.steps[~covered] == 0).all() and (w.face[~covered] == -1).all()
+    assert w.timings["primary"] >= w.timings["tile_prefix"] > 0
+    for acc in accs:
+        r = render(scene, CAM, light=LIGHT, accelerator=acc, cost_image=True)
+        c = r.counters
+        assert c["accelerator"] == acc.name, acc.name
+        assert c["coverage_culled"] == w.counters["coverage_culled"], acc.name
+        assert c["precision_used"] == ("float32" if acc.name == "embree" else "float64")
+        assert r.lost == 0 and r.step_cap_hits == 0 and c["tile_prefix_steps"] == 0
+        assert (r.face[~covered] == -1).all(), acc.name
+        same = r.face == w.face
+        assert same.mean() >= 0.999, acc.name
+        hit = same & (w.face >= 0)
+        np.testing.assert_allclose(r.depth[hit], w.depth[hit], rtol=1e-9, err_msg=acc.name)
+        agree = same & (r.shadowed == w.shadowed)
+        assert agree.mean() >= 0.995, acc.name
+        np.testing.assert_array_equal(r.image[agree], w.image[agree], err_msg=acc.name)
+        if acc.name == "kd-tree":
+            assert (r.steps[~covered] == 0).all() and (r.steps[covered] > 0).mean() > 0.99
+            np.testing.assert_array_equal(r.cost, cost_to_rgb(r.steps))
+        else:
+            assert (r.steps == -1).all() and r.cost is None, acc.name
 
 
 def test_lambert_shading_and_shadow_colour(scene, walk_render):
@@ -177,30 +254,54 @@ def test_float32_render_agrees(scene, walk_render):
     np.testing.assert_allclose(r32.depth[same], walk_render.depth[same], rtol=1e-5)
 
 
-def test_accelerator_counters_become_steps(scene):
-    acc = Counting(scene.points, scene.surface_faces)
-    r = render(scene, CAM, light=LIGHT, accelerator=acc, cost_image=True, shadows=False)
-    np.testing.assert_array_equal(r.steps.ravel(), np.arange(64 * 64) % 200)
+def test_accelerator_costs_become_steps(scene):
+    """An accelerator's per-ray cost becomes the steps of its ray's pixel: the driver hands it
+    the camera rays in tile order (one call), the rays the coverage cull keeps only, and puts
+    each cost back at its pixel; a culled ray's steps are 0."""
+    from deformtet.accel.tiles import tile_order
+
+    want = np.arange(64 * 64) % 200 + 1
+    acc = Counting(scene, CAM)
+    r = render(scene, CAM, light=LIGHT, accelerator=acc, cost_image=True, shadows=False,
+               options=WalkOptions(coverage=False))
+    assert len(acc.calls) == 1
+    np.testing.assert_array_equal(acc.calls[0], tile_order(64, 64))
+    np.testing.assert_array_equal(r.steps.ravel(), want)
     np.testing.assert_array_equal(r.cost, cost_to_rgb(r.steps))
-    plain = render(scene, CAM, light=LIGHT, accelerator=BruteForce(scene.points,
-                                                                   scene.surface_faces),
-                   cost_image=True, shadows=False)
+    assert r.counters["coverage_culled"] == 0
+    acc = Counting(scene, CAM)
+    got = render(scene, CAM, light=LIGHT, accelerator=acc, cost_image=True, shadows=False)
+    covered = _covered_pixels(scene, CAM)
+    order = tile_order(64, 64)
+    assert len(acc.calls) == 1
+    np.testing.assert_array_equal(acc.calls[0], order[covered[order]])
+    steps = got.steps.ravel()
+    np.testing.assert_array_equal(steps[covered], want[covered])
+    assert (steps[~covered] == 0).all() and got.counters["coverage_culled"] == (~covered).sum()
+    for key in ("face", "depth", "image"):  # the cull changes no result
+        np.testing.assert_array_equal(getattr(got, key), getattr(r, key), err_msg=key)
+    plain = render(scene, CAM, light=LIGHT, accelerator=BruteForce(scene), cost_image=True,
+                   shadows=False)
     assert plain.cost is None and (plain.steps == -1).all()
 
 
 def test_one_pixel_camera_with_every_renderer(scene):
-    """A 1 x 1 camera: its single broadcast origin row is a read-only view that is already
-    contiguous; the kd-tree's ray checks must still hand the kernels writable arrays."""
-    from deformtet.render.camera import Camera
-    from deformtet.accel.kdtree import KdTree
+    """A 1 x 1 camera: one ray from the eye (the driver hands an accelerator the eye as one
+    (3,) origin shared by the rays, here by one ray; a one-ray broadcast origin row is a
+    read-only view that is already contiguous, and the kd-tree's ray checks must still hand
+    the kernels writable arrays)."""
+    import deformtet as dt
 
     cam = Camera(CAM.eye, (0.0, 0.0, 0.0), fov_deg=30, width=1, height=1)
-    kd = KdTree.build(scene.points, scene.surface_faces)
     w = render(scene, cam, light=LIGHT)
-    k = render(scene, cam, light=LIGHT, accelerator=kd)
-    assert w.face.shape == k.face.shape == (1, 1)
-    assert w.face[0, 0] >= 0 and w.face[0, 0] == k.face[0, 0]
-    np.testing.assert_allclose(w.depth, k.depth, rtol=1e-9)
+    assert w.face.shape == (1, 1) and w.face[0, 0] >= 0
+    accs = [dt.KdTree(scene), dt.BruteForce(scene)]
+    if dt.has_embree():
+        accs.append(dt.EmbreeBVH(scene))
+    for acc in accs:
+        k = render(scene, cam, light=LIGHT, accelerator=acc)
+        assert k.face.shape == (1, 1) and w.face[0, 0] == k.face[0, 0], acc.name
+        np.testing.assert_allclose(w.depth, k.depth, rtol=1e-9, err_msg=acc.name)
 
 
 def test_bad_input(scene):
@@ -210,6 +311,12 @@ def test_bad_input(scene):
         render(scene, CAM, light=[0, 1])
     with pytest.raises(ValueError, match="precision"):
         render(scene, CAM, precision="half")
+    # an accelerator is an Accelerator, configured by its own constructor
+    with pytest.raises(ValueError, match="accelerator must be"):
+        render(scene, CAM, accelerator=object())
+    for kw in (dict(precision="float32"), dict(step_cap=5)):
+        with pytest.raises(ValueError, match="precision and step_cap"):
+            render(scene, CAM, accelerator=BruteForce(scene), **kw)
 
 
 def test_cost_colour_scale():
@@ -229,7 +336,7 @@ def test_cost_colour_scale():
 
 
 def test_tile_order_is_a_permutation_of_tiles():
-    from deformtet.render.driver import tile_order
+    from deformtet.accel.tiles import tile_order
 
     order = tile_order(5, 7, tile=2)
     np.testing.assert_array_equal(np.sort(order), np.arange(35))
@@ -274,7 +381,7 @@ def test_tile_prefixes_change_no_result(scene):
     visited and images must equal those of every ray walked from the eye."""
     for cam in (CAM, Camera([0.3, 0.2, 1.9], [0.0, -0.5, 0.0], fov_deg=40, width=96,
                             height=80)):
-        full = render(scene, cam, light=LIGHT, tile_prefix=False)
+        full = render(scene, cam, light=LIGHT, options=WalkOptions(tile_prefix=False))
         got = render(scene, cam, light=LIGHT)
         _same_render(got, full)
         assert full.counters["tile_prefix_steps"] == 0
@@ -295,7 +402,8 @@ def test_tile_prefixes_on_a_degenerate_lattice():
     for eye, target in (([1.0, 1.0, 1.0], [6.0, 6.0, 6.0]), ([6.0, 6.0, 1.0], [6.0, 6.0, 7.0]),
                         ([1.5, 2.0, 1.0], [6.0, 6.0, 6.5])):
         cam = Camera(eye, target, fov_deg=50, width=64, height=64)
-        full = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), tile_prefix=False)
+        full = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]),
+                      options=WalkOptions(tile_prefix=False))
         got = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]))
         _same_render(got, full)
         assert got.lost == 0 and got.step_cap_hits == 0
@@ -327,7 +435,8 @@ def test_coverage_cull_changes_no_result(scene, precision):
     renders must be the same, and the cull must take some rays and fewer steps."""
     for cam in (CAM, Camera([0.3, 0.2, 1.9], [0.0, -0.5, 0.0], fov_deg=40, width=96,
                             height=80)):
-        full = render(scene, cam, light=LIGHT, precision=precision, coverage=False)
+        full = render(scene, cam, light=LIGHT, precision=precision,
+                      options=WalkOptions(coverage=False))
         got = render(scene, cam, light=LIGHT, precision=precision)
         _same_render_culled(got, full)
         assert full.counters["coverage_culled"] == 0
@@ -357,7 +466,7 @@ def test_coverage_cull_on_a_degenerate_lattice():
         cam = Camera(eye, target, fov_deg=fov, width=63, height=63)
         for precision in ("float64", "float32"):
             full = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), precision=precision,
-                          tile_prefix=False, coverage=False)
+                          options=WalkOptions(tile_prefix=False, coverage=False))
             got = render(mesh, cam, light=PointLight([0.5, 7.5, 0.5]), precision=precision)
             _same_render_culled(got, full)
             assert got.lost == 0 and got.step_cap_hits == 0
@@ -389,8 +498,9 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     mesh = TetMesh.from_tets(pts + [x_e - 5.0, 0.0, 0.0], tets, labels)
     cam = Camera([eye_x, 6.0, eye_z], [eye_x, 6.0, 7.0], fov_deg=2 * np.degrees(np.arctan(tan)),
                  width=w, height=w)
-    f64 = render(mesh, cam, shadows=False, coverage=False)
-    f32 = render(mesh, cam, shadows=False, precision="float32", coverage=False)
+    f64 = render(mesh, cam, shadows=False, options=WalkOptions(coverage=False))
+    f32 = render(mesh, cam, shadows=False, precision="float32",
+                 options=WalkOptions(coverage=False))
     assert f32.counters["precision_used"] == "float32"
     only32 = (f32.face >= 0) & (f64.face < 0)
     assert only32[:, 42].sum() >= 10 and only32[:, :42].sum() == 0
@@ -402,15 +512,16 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     # does coverage=False take one, its eye being outside the k-DOP)
     mesh = TetMesh.from_tets(pts + [x_e - 5.0 + 2.0 * d_t * (5.0 - eye_z), 0.0, 0.0], tets,
                              labels)
-    f32 = render(mesh, cam, shadows=False, precision="float32", coverage=False)
+    f32 = render(mesh, cam, shadows=False, precision="float32",
+                 options=WalkOptions(coverage=False))
     got = render(mesh, cam, shadows=False, precision="float32")
     _same_render_culled(got, f32)
     kept_miss = ((got.steps > 0) & (got.face < 0)).ravel()
     assert kept_miss.sum() >= 10
     np.testing.assert_array_equal(got.steps.ravel()[kept_miss], f32.steps.ravel()[kept_miss])
     # the early exit (with no k-DOP cull, intersect takes it) would have stopped them sooner
-    early = intersect(mesh, cam.eye, cam.rays()[1], precision="float32", fallback=False,
-                      kdop=False)
+    early = intersect(mesh, cam.eye, cam.rays()[1], precision="float32",
+                      options=WalkOptions(fallback=False, kdop=False))
     assert (got.steps.ravel()[kept_miss] > early.steps[kept_miss]).any()
 
 
@@ -418,14 +529,17 @@ def test_coverage_modes_follow_the_eye_component(scene):
     """The surfaces' triangles (outward-oriented, as trimesh makes them) seen from outside are
     reached from outside only (mode -1: their normal points towards the outside); from inside the
     ball the ball's triangles are reached from inside (+1) and the floor's not at all (2)."""
-    from deformtet.accel import tetwalk as tr
+    from deformtet.accel.locate import origin_tets
+    from deformtet.accel.topology import layout
 
-    topo = tr._topology(scene)
-    pts = topo.points(scene, "float64")
+    lay = layout(scene)
+    pts = lay.points(scene, "float64")
     n_floor = 12
-    for eye, want_floor, want_ball in (([0.0, 0.9, 1.7], -1, -1), ([0.05, -0.15, 0.1], 2, 1)):
-        _, eye_l = tr._start_tets(topo, pts, np.array([eye]))
-        modes = topo.coverage_modes(scene, eye_l[0])
+    for eye, want_floor, want_ball in (([0.0, 0.9, 1.7], -1, -1), ([0.05, -0.15, 0.1], 2, 1),
+                                       ([0.0, 0.9, 1.7], -1, -1)):  # (the modes are cached)
+        _, eye_l = origin_tets(lay, pts, np.array([eye]))
+        modes = lay.coverage_modes(eye_l[0])
+        assert len(modes) == len(scene.surface_faces)
         assert (modes[:n_floor] == want_floor).all() and (modes[n_floor:] == want_ball).all()
 
 
@@ -463,14 +577,14 @@ def test_coverage_cull_with_a_telephoto_camera():
     mesh = TetMesh.from_tets(pts, np.array([[0, 1, 2, 3], [0, 1, 2, 4]]), np.array([0, 1]))
     cam = Camera([0.0, 0.0, 0.0], [0.0, 0.0, -1.0], fov_deg=1e-11, width=8, height=8)
     assert cam.project(pts[2:3])[0, 1] > 2.0**63
-    full = render(mesh, cam, shadows=False, coverage=False)
+    full = render(mesh, cam, shadows=False, options=WalkOptions(coverage=False))
     got = render(mesh, cam, shadows=False)
     assert (full.face >= 0).sum() > 0
     _same_render_culled(got, full)
 
 
 def test_camera_coverage_rejects_bad_input():
-    from deformtet.accel.tetwalk import camera_coverage
+    from deformtet.accel.culls import camera_coverage
 
     cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=8, height=8)
     tri = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 0.0]])
@@ -487,21 +601,37 @@ def test_camera_coverage_rejects_bad_input():
 def test_coverage_modes_only_for_an_eye_clear_of_its_tet(scene):
     """The coverage modes assume every walk starts in the eye's tet: render uses them only
     for an eye clear of its tet's faces (not for an eye on a lattice vertex)."""
-    from deformtet.accel import tetwalk as tr
+    from deformtet.accel import culls
+    from deformtet.accel.locate import origin_tets
+    from deformtet.accel.topology import WalkLayout, layout
     from deformtet.study.extremes import kuhn_lattice
 
-    topo = tr._topology(scene)
-    pts = topo.points(scene, "float64")
-    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
-    assert tr._eye_clear_of_its_tet(topo, pts, eye_l[0], CAM.eye, "float64")
+    lay = layout(scene)
+    pts = lay.points(scene, "float64")
+    _, eye_l = origin_tets(lay, pts, CAM.eye[None, :])
+    assert culls.eye_clear_of_its_tet(lay, pts, eye_l[0], CAM.eye, "float64")
+    view = culls.camera_view(scene, CAM)
+    assert view.eye_clear and view.eye_layout_tet == eye_l[0]
+    assert view.eye_tet == lay.tet_new2old[eye_l[0]]
     lp, lt = kuhn_lattice(4)
     lattice = TetMesh.from_tets(lp, lt, np.zeros(len(lt), int))
-    ltopo = tr._topology(lattice)
-    lpts = ltopo.points(lattice, "float64")
+    llay = layout(lattice)
+    lpts = llay.points(lattice, "float64")
+    calls = []
+    modes = WalkLayout.coverage_modes
     for eye in ([1.0, 1.0, 1.0], [1.5, 1.5, 1.0], [1.25, 1.5, 1.75]):
-        _, le = tr._start_tets(ltopo, lpts, np.array([eye]))
-        clear = tr._eye_clear_of_its_tet(ltopo, lpts, le[0], np.array(eye), "float64")
+        _, le = origin_tets(llay, lpts, np.array([eye]))
+        clear = culls.eye_clear_of_its_tet(llay, lpts, le[0], np.array(eye), "float64")
         assert clear == (eye == [1.25, 1.5, 1.75]), eye
+        # the driver's view of that eye asks for the modes exactly when the eye is clear
+        cam = Camera(eye, [3.0, 3.5, 3.25], fov_deg=50, width=8, height=8)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(WalkLayout, "coverage_modes",
+                       lambda self, t: calls.append(t) or modes(self, t))
+            view = culls.camera_view(lattice, cam)
+        assert view.eye_clear == clear and view.eye_layout_tet == le[0]
+        assert calls == ([le[0]] if clear else []), eye
+        calls.clear()
 
 
 def test_eye_clear_threshold():
@@ -509,19 +639,21 @@ def test_eye_clear_threshold():
     slack, relative to the largest coordinate) from every face's plane: eyes placed at 0.9 and
     1.1 tolerances from one face of random tets (the other faces far) fall on either side of it;
     a flat tet, and one with a degenerate face, is never clear."""
-    from deformtet.accel import tetwalk as tr
-    from deformtet.accel._kernels.walk import _FVA
+    from deformtet.accel import culls
+    from deformtet.accel._kernels.locate import _eye_clear
+    from deformtet.accel._kernels.walk_signs import _FVA
+    from deformtet.accel.topology import layout
 
     rng = np.random.default_rng(5)
-    rel = 16.0 * tr.COVERAGE_SLACK * 2.0**-53 * 2.0
+    rel = 16.0 * culls.COVERAGE_SLACK * 2.0**-53 * 2.0
     for _ in range(100):
         p = rng.normal(size=(4, 3)) * 10.0 ** rng.uniform(-3, 3)
         if np.linalg.det(p[1:] - p[0]) < 0:
             p[[1, 2]] = p[[2, 1]]
         mesh = TetMesh.from_tets(p, np.array([[0, 1, 2, 3]]), np.array([0]))
-        topo = tr._topology(mesh)
-        pts = topo.points(mesh, "float64")
-        v = pts[topo.rec[0, :4]]
+        lay = layout(mesh)
+        pts = lay.points(mesh, "float64")
+        v = pts[lay.rec[0, :4]]
         k = rng.integers(4)
         a, b, c = v[_FVA[k]]
         n = np.cross(b - a, c - a)
@@ -535,7 +667,7 @@ def test_eye_clear_threshold():
                 eye = g + 1e-3 * (other - g)
                 dist = -(eye - a) @ n
                 eye = eye + (f * tol - dist) * (-n)
-            assert tr._eye_clear_of_its_tet(topo, pts, 0, eye, "float64") == want, (f, k)
+            assert culls.eye_clear_of_its_tet(lay, pts, 0, eye, "float64") == want, (f, k)
     # flat tets, one with three collinear vertices (no mesh holds them: the kernel on their
     # records), with the eye in their plane and beside it
     rec = np.array([[0, 1, 2, 3, -1, -1, -1, -1]], np.int32)
@@ -545,11 +677,11 @@ def test_eye_clear_threshold():
         for off in (0.0, 0.1, -0.1):
             eye = p.mean(axis=0)
             eye[axis] += off
-            assert not tr._k._eye_clear(p, rec, 0, eye, rel)
+            assert not _eye_clear(p, rec, 0, eye, rel)
 
 
 def test_tiles_covered_matches_numpy():
-    from deformtet.accel.tetwalk import tiles_covered
+    from deformtet.accel.culls import tiles_covered
 
     rng = np.random.default_rng(3)
     for h, w, tile in ((64, 64, 8), (37, 50, 8), (5, 3, 4), (40, 48, 16)):
@@ -565,8 +697,8 @@ def test_coverage_in_tile_order_with_prefix_flags():
     mask permuted by ``tile_order``, and its prefix-tile flags are ``tiles_covered``'s, for
     image sizes with partial tiles, with 1 to 4 per-thread images ORed (whatever the threads
     here), and for no triangles or one reaching the eye's plane."""
-    from deformtet.render.driver import tile_order
-    from deformtet.accel.tetwalk import _camera_coverage, tiles_covered
+    from deformtet.accel.culls import coverage_mask, tiles_covered
+    from deformtet.accel.tiles import tile_order
 
     rng = np.random.default_rng(5)
     pts = rng.uniform(-1.0, 1.0, (300, 3))
@@ -576,25 +708,25 @@ def test_coverage_in_tile_order_with_prefix_flags():
     for h, w, tile, pt in ((40, 48, 16, 8), (37, 50, 16, 8), (5, 3, 16, 8), (1, 1, 16, 8),
                            (33, 17, 8, 4), (64, 64, 16, 16), (21, 30, 16, 0)):
         cam = Camera([0.1, 0.2, 6.0], [0.0, 0.0, 0.0], fov_deg=30, width=w, height=h)
-        want = _camera_coverage(pts, faces, cam, "float64", chunks=1)  # one image, row-major
+        want = coverage_mask(pts, faces, cam, "float64", chunks=1)  # one image, row-major
         assert 0 < want.sum() <= h * w, (h, w)
         assert h * w == 1 or want.sum() < h * w, (h, w)
         for chunks in (1, 2, 3, 4):  # the triangles split into this many images, ORed
             np.testing.assert_array_equal(
-                _camera_coverage(pts, faces, cam, "float64", chunks=chunks), want)
-            got = _camera_coverage(pts, faces, cam, "float64", None, tile, pt, chunks=chunks)
+                coverage_mask(pts, faces, cam, "float64", chunks=chunks), want)
+            got = coverage_mask(pts, faces, cam, "float64", None, tile, pt, chunks=chunks)
             mask, flags = got if pt else (got, None)
             np.testing.assert_array_equal(mask, want[tile_order(h, w, tile)])
             if pt:
                 np.testing.assert_array_equal(flags, tiles_covered(want, h, w, pt))
     with pytest.raises(ValueError, match="multiple of it"):
-        _camera_coverage(pts, faces, cam, "float64", None, 16, 6)
+        coverage_mask(pts, faces, cam, "float64", None, 16, 6)
     cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=20, height=18)
-    mask, flags = _camera_coverage(pts, np.empty((0, 3), np.int64), cam, "float64", None, 16, 8)
+    mask, flags = coverage_mask(pts, np.empty((0, 3), np.int64), cam, "float64", None, 16, 8)
     assert mask.shape == (360,) and not mask.any() and flags.shape == (9,) and not flags.any()
     straddling = np.array([[-0.1, -0.1, 0.0], [0.1, -0.1, 0.0], [0.0, 0.1, 2.5]])
-    assert _camera_coverage(straddling, np.array([[0, 1, 2]]), cam, "float64", None, 16,
-                            8) == (None, None)
+    assert coverage_mask(straddling, np.array([[0, 1, 2]]), cam, "float64", None, 16,
+                         8) == (None, None)
 
 
 def _pixel_ray_points(cam, rows, cols, depth):
@@ -608,7 +740,7 @@ def test_camera_coverage_is_conservative():
     exactly at a vertex or on an edge, and only pixels near the triangles.  Triangles are built
     around pixel rays: tiny ones touching a pixel's ray at a vertex (the ray is the only one
     near them), and ones whose edge passes through two pixel rays."""
-    from deformtet.accel.tetwalk import camera_coverage
+    from deformtet.accel.culls import camera_coverage
 
     rng = np.random.default_rng(11)
     cam = Camera([0.2, -0.1, 3.0], [0.0, 0.0, 0.0], fov_deg=35, width=48, height=40)
@@ -646,7 +778,7 @@ def test_camera_coverage_is_conservative():
 def test_camera_coverage_near_and_behind_the_eye():
     """A triangle reaching the eye's plane leaves nothing culled (None); one wholly behind the
     eye marks nothing; one in front marks its pixels."""
-    from deformtet.accel.tetwalk import camera_coverage
+    from deformtet.accel.culls import camera_coverage
 
     cam = Camera([0.0, 0.0, 2.0], [0.0, 0.0, 0.0], fov_deg=40, width=32, height=32)
     faces = np.array([[0, 1, 2]])
@@ -663,7 +795,8 @@ def test_camera_coverage_near_and_behind_the_eye():
 
 def test_tile_certificate_holds_inside_the_cone():
     """_certified's sign holds for the walk's own edge sign on rays inside the corner cone."""
-    from deformtet.accel._kernels import walk as K
+    from deformtet.accel._kernels import tiles as KT
+    from deformtet.accel._kernels import walk_signs as K
 
     rng = np.random.default_rng(5)
     n_cert = 0
@@ -673,8 +806,8 @@ def test_tile_certificate_holds_inside_the_cone():
         axis = unit(rng.normal(size=3))
         spread = rng.uniform(0.001, 0.3)
         C = unit(axis + spread * rng.normal(size=(4, 3)))
-        s = K._certified(P.ravel(), 0, 1, o[0], o[1], o[2], np.ascontiguousarray(C), 0,
-                         K.TILE_MARGIN)
+        s = KT._certified(P.ravel(), 0, 1, o[0], o[1], o[2], np.ascontiguousarray(C), 0,
+                          KT.TILE_MARGIN)
         if s == 0:
             continue
         n_cert += 1
@@ -691,24 +824,25 @@ def test_tile_certificate_holds_inside_the_cone():
 def test_tile_prefix_stops_at_early_exit_bits(scene):
     """A tile's prefix never crosses a face whose early-exit bits a ray of the tile may have:
     with every bit set on every face no step is shared, with none some are."""
-    from deformtet.accel import tetwalk as tr
-    from deformtet.render.driver import _tile_corners
+    from deformtet.accel import culls
+    from deformtet.accel.locate import origin_tets
+    from deformtet.accel.tiles import tile_corners
+    from deformtet.accel.topology import layout
 
-    topo = tr._topology(scene)
-    pts = topo.points(scene, "float64")
+    lay = layout(scene)
+    pts = lay.points(scene, "float64")
     _, d = CAM.rays()
-    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
-    corners = _tile_corners(64, 64, 8)
-    free, _, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
-                                  np.zeros(topo.n_points, np.uint32))
-    walled, _, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
-                                    np.full(topo.n_points, 2**26 - 1, np.uint32))
+    _, eye_l = origin_tets(lay, pts, CAM.eye[None, :])
+    cd = d[tile_corners(64, 64, 8).reshape(-1)]  # the tiles' corner rays, tile by tile
+    free, _, _ = culls.tile_prefixes(lay, pts, CAM.eye, eye_l[0], cd, 64, 8,
+                                     np.zeros(lay.n_points, np.uint32))
+    walled, _, _ = culls.tile_prefixes(lay, pts, CAM.eye, eye_l[0], cd, 64, 8,
+                                       np.full(lay.n_points, 2**26 - 1, np.uint32))
     assert free[:, 2].max() > 0
     assert (walled[:, 2] == 0).all() and (walled[:, 0] == eye_l[0]).all()
     # no masks at all (an empty array, as render() passes with the coverage cull): the same
     # prefixes as all-zero masks
-    none, _, _ = tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8,
-                                  tr._no_cull(topo))
+    none, _, _ = culls.tile_prefixes(lay, pts, CAM.eye, eye_l[0], cd, 64, 8, culls.NO_MASKS)
     np.testing.assert_array_equal(none, free)
 
 
@@ -717,40 +851,42 @@ def test_tile_prefix_stops_at_the_first_flagged_face(scene, monkeypatch):
     bits on the vertices far from the eye only, each tile's prefix is its unflagged walk cut
     just before the first face it would enter whose three vertices all carry them (the walk
     itself read step by step from prefixes capped at 1, 2, ... steps)."""
-    from deformtet.accel import tetwalk as tr
-    from deformtet.accel._kernels import walk as K
-    from deformtet.render.driver import _tile_corners
+    from deformtet.accel import culls
+    from deformtet.accel._kernels import walk_signs as K
+    from deformtet.accel.locate import origin_tets
+    from deformtet.accel.tiles import tile_corners
+    from deformtet.accel.topology import layout
 
-    topo = tr._topology(scene)
-    pts = topo.points(scene, "float64")
+    lay = layout(scene)
+    pts = lay.points(scene, "float64")
     _, d = CAM.rays()
-    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
-    corners = _tile_corners(64, 64, 8)
-    zero = np.zeros(topo.n_points, np.uint32)
+    _, eye_l = origin_tets(lay, pts, CAM.eye[None, :])
+    cd = d[tile_corners(64, 64, 8).reshape(-1)]
+    zero = np.zeros(lay.n_points, np.uint32)
 
     def prefixes(masks):
-        return tr.tile_prefixes(topo, pts, CAM.eye, eye_l[0], d, corners, 64, 8, masks)[0]
+        return culls.tile_prefixes(lay, pts, CAM.eye, eye_l[0], cd, 64, 8, masks)[0]
 
     free = prefixes(zero)
     longest = int(free[:, 2].max())
     assert longest >= 3
     path = []  # path[s - 1][j]: (tet, entry face) of tile j after s shared steps
     for cap in range(1, longest + 1):
-        monkeypatch.setattr(tr, "TILE_PREFIX_MAX", cap)
+        monkeypatch.setattr(culls, "TILE_PREFIX_MAX", cap)
         path.append(prefixes(zero))
     monkeypatch.undo()
     # flag the vertices beyond the median distance at which the free prefixes' last entry
     # faces begin: about half of those faces get all three vertices flagged
     dist = np.linalg.norm(pts - CAM.eye, axis=1)
     ends = free[free[:, 2] > 0]
-    fv = topo.rec[:, :4][ends[:, 0]][np.arange(len(ends))[:, None], K._FVA[ends[:, 1]]]
+    fv = lay.rec[:, :4][ends[:, 0]][np.arange(len(ends))[:, None], K._FVA[ends[:, 1]]]
     far = dist > np.median(dist[fv].min(axis=1))
     cut = prefixes(np.where(far, np.uint32(2**26 - 1), np.uint32(0)))
     want = np.zeros(len(free), np.int64)
     for j in range(len(free)):
         for s in range(1, int(free[j, 2]) + 1):
             u, k = path[s - 1][j, 0], path[s - 1][j, 1]
-            if far[topo.rec[u, K._FVA[k]]].all():
+            if far[lay.rec[u, K._FVA[k]]].all():
                 break
             want[j] = s
     assert (want < free[:, 2]).sum() > 5 and (want > 0).sum() > 5  # both cases occur
@@ -768,25 +904,24 @@ def test_unconfirmed_prefix_start_falls_back_to_the_eye(scene):
     Rays that do enter the eye's tet through j (behind the eye) confirm it and walk on from its
     exit (the same walk, 7 tets more); every other ray must fall back: same faces and depths."""
     from deformtet.accel import tetwalk as tr
-    from deformtet.render.driver import _tile_corners
+    from deformtet.accel.tiles import tile_corners
 
-    topo = tr._topology(scene)
-    pts = topo.points(scene, "float64")
+    frame = walk_frame(scene)
     _, d = CAM.rays()
     n = len(d)
-    _, eye_l = tr._start_tets(topo, pts, CAM.eye[None, :])
+    eye_l = start_tets(frame, CAM.eye)
     start = np.full(n, eye_l[0], np.int64)
     tmax = np.full(n, np.inf)
     eye = np.ascontiguousarray(CAM.eye[None, :])
-    full = tr._trace_prepared(topo, pts, "float64", eye, d, start, tmax, tr.DEFAULT_STEP_CAP)
-    nt = len(_tile_corners(64, 64, 8))
+    full = tr._trace_prepared(frame, eye, d, start, tmax, tr.DEFAULT_STEP_CAP, tr.Culls())
+    nt = len(tile_corners(64, 64, 8))
     walked = full["steps"] > 0
     confirmed = np.zeros(n, int)
     for j in range(4):
         bad = np.tile(np.array([[eye_l[0], j, 7]], np.int64), (nt, 1))
-        got = tr._trace_prepared(topo, pts, "float64", eye, d, start, tmax, tr.DEFAULT_STEP_CAP,
-                                 prefix=(bad, np.array([64, 8, 8], np.int64),
-                                         np.empty(0, np.int64)))
+        prefix = (bad, np.array([64, 8, 8], np.int64), np.empty(0, np.int64))
+        got = tr._trace_prepared(frame, eye, d, start, tmax, tr.DEFAULT_STEP_CAP,
+                                 tr.Culls(prefix=prefix))
         np.testing.assert_array_equal(got["face"], full["face"])
         np.testing.assert_array_equal(got["t"], full["t"])
         extra = got["steps"] - full["steps"]
@@ -802,22 +937,23 @@ def test_render_without_coverage_takes_the_early_exit_only_from_inside_the_kdop(
     replaces the early exit, so every camera ray's tets are those of a trace with no masks;
     for an eye inside it (the gap between two boxes) the rays take the masks.  The two kinds
     of trace differ there (else this test could not tell), and the faces agree."""
+    from deformtet.accel import culls
     from deformtet.accel import tetwalk as tr
 
     mesh = two_boxes_mesh()
-    topo = tr._topology(mesh)
-    p64 = topo.points(mesh, "float64")
+    frame = walk_frame(mesh)
     for eye, target, inside in (((0.6, 7.3, 7.45), (4.0, 4.0, 4.0), False),
                                 ((4.1, 3.9, 4.3), (7.9, 0.2, 4.0), True)):
         cam = Camera(list(eye), list(target), fov_deg=70, width=48, height=40)
-        r = render(mesh, cam, shadows=False, coverage=False)
+        r = render(mesh, cam, shadows=False, options=WalkOptions(coverage=False))
         _, d = cam.rays()
         e = np.array(eye)[None, :]
-        start, _ = tr._start_tets(topo, p64, e)
-        args = (topo, p64, "float64", e, np.ascontiguousarray(d), start, np.full(len(d), np.inf),
+        start = start_tets(frame, e)
+        args = (frame, e, np.ascontiguousarray(d), start, np.full(len(d), np.inf),
                 tr.DEFAULT_STEP_CAP)
-        bare = tr._trace_prepared(*args, cull=tr._no_cull(topo))
-        masked = tr._trace_prepared(*args, cull=tr.cull_masks(topo, p64))
+        bare = tr._trace_prepared(*args, tr.Culls(masks=culls.NO_MASKS))
+        masked = tr._trace_prepared(*args,
+                                    tr.Culls(masks=culls.cull_masks(frame.layout, frame.pts)))
         assert (masked["steps"] < bare["steps"]).sum() > 20
         want = masked if inside else bare
         np.testing.assert_array_equal(r.steps.ravel(), want["steps"])

@@ -89,6 +89,28 @@ def test_save_load_roundtrip_bit_exact(tmp_path):
     assert back.stats == mesh.stats
 
 
+def test_topology_cache_is_shared_by_every_frame():
+    """Data built from the topology and rest points (the walk's layout, say) is built once per
+    tetrahedralization: every ``with_points`` frame shares it, another mesh does not."""
+    pts, tets = kuhn_grid(3)
+    mesh = TetMesh.from_tets(pts, tets, _box_labels(pts, tets, 1, 2))
+    built = []
+
+    def build(m):
+        built.append(m)
+        return object()
+
+    value = mesh.topology_cache("test", build)
+    moved = mesh.with_points(mesh.points + 1e-2 * np.sin(mesh.points))
+    again = moved.with_points(moved.points * 1.01)
+    assert moved.topology_cache("test", build) is value
+    assert again.topology_cache("test", build) is value
+    assert built == [mesh]
+    np.testing.assert_array_equal(again.rest_points, mesh.points)  # the rest points stay
+    other = TetMesh.from_tets(pts, tets, _box_labels(pts, tets, 1, 2))
+    assert other.topology_cache("test", build) is not value and len(built) == 2
+
+
 def test_load_rejects_garbage(tmp_path):
     p = tmp_path / "bad.npz"
     p.write_bytes(b"not a zip file")

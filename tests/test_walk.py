@@ -6,12 +6,17 @@ import numpy as np
 import pytest
 
 from deformtet import TetMesh
-from deformtet.accel._kernels import walk as K
+from deformtet.accel import culls as C
+from deformtet.accel import tetwalk as tr
+from deformtet.accel._kernels import kdop as KD
+from deformtet.accel._kernels import walk_signs as K
+from deformtet.accel.tetwalk import TetWalk, WalkOptions, intersect, locate
+from deformtet.accel.topology import layout
 from deformtet.exact.predicates import orient3d_exact
 from deformtet.study.extremes import kuhn_lattice
-from deformtet.accel.tetwalk import TetWalk, intersect, locate
 
 from _meshes import two_boxes_mesh
+from _walk import TO_THE_END, start_tets, walk_frame
 
 PRECISIONS = ["float64", "float32"]
 
@@ -249,7 +254,8 @@ def test_kuhn_lattice_rays_watertight(kuhn_box, precision):
     lo, hi = 2.0, 4.0
     o, d = lattice_rays()
     assert len(o) > 600_000  # with both precisions, over 10^6 degenerate-rich rays
-    res = intersect(kuhn_box, o, d, precision=precision, kdop=False)  # every ray walked
+    res = intersect(kuhn_box, o, d, precision=precision,
+                    options=WalkOptions(kdop=False))  # every ray walked
     t, face, steps = res
     assert res.lost == 0
     assert res.step_cap_hits == 0
@@ -264,7 +270,7 @@ def test_kuhn_lattice_rays_watertight(kuhn_box, precision):
     np.testing.assert_array_equal(rc.t, t)
     assert (rc.face[rc.steps == 0] == -1).all()
     # walked to the domain boundary (no early exit either): the same results, more tets
-    rf = intersect(kuhn_box, o, d, precision=precision, early_exit=False)
+    rf = intersect(kuhn_box, o, d, precision=precision, options=WalkOptions(early_exit=False))
     np.testing.assert_array_equal(rf.face, face)
     np.testing.assert_array_equal(rf.t, t)
     assert (rf.steps >= steps).all() and rf.steps.sum() > steps.sum()
@@ -372,6 +378,7 @@ def test_deformed_frame_and_t_max(sphere_scene):
     p = sphere_scene.points
     moved = sphere_scene.with_points(p + 0.02 * np.sin(3 * p[:, [1, 2, 0]]))
     assert (moved.volumes() > 0).all()
+    assert layout(moved) is layout(sphere_scene)  # one layout per topology
     rng = np.random.default_rng(9)
     o = rng.uniform(-1.5, 1.5, (5000, 3))
     d = unit(rng.normal(size=(5000, 3)))
@@ -393,78 +400,68 @@ def test_trace_order_and_shared_origin_do_not_change_results(sphere_scene, preci
     origin, given as one row or as the eye's frame (the points translated to it), and a single
     shared start tet, must give, ray by ray, exactly what tracing in input order with one origin
     and one start tet per ray gives."""
-    from deformtet.accel import tetwalk as tr
-
     rng = np.random.default_rng(21)
     n = 3000
     eye = np.array([0.3, -0.2, 1.6])
     d = unit(-eye + rng.normal(scale=0.6, size=(n, 3)))  # about the sphere, some past it
-    topo = tr._topology(sphere_scene)
-    pts = topo.points(sphere_scene, precision)
-    start, _ = tr._start_tets(topo, topo.points(sphere_scene, "float64"), eye[None, :])
+    frame = walk_frame(sphere_scene, precision)
+    pts = frame.pts
+    start = start_tets(frame, eye)
     start = np.full(n, start[0], np.int64)
     tmax = np.full(n, np.inf)
     # the same early-exit masks for all (by default one origin outside the k-DOP takes none)
-    cull = tr.cull_masks(topo, pts)
-    ref = tr._trace_prepared(topo, pts, precision, np.repeat(eye[None, :], n, axis=0), d, start,
-                             tmax, tr.DEFAULT_STEP_CAP, cull=cull)
+    culls = tr.Culls(masks=C.cull_masks(frame.layout, pts))
+    ref = tr._trace_prepared(frame, np.repeat(eye[None, :], n, axis=0), d, start, tmax,
+                             tr.DEFAULT_STEP_CAP, culls)
     perm = rng.permutation(n)
     assert n * tr.EYE_FRAME_RAYS_PER_POINT >= len(pts)  # so float64 uses the eye's frame here
-    got = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
-                             tr.DEFAULT_STEP_CAP, seq=perm, cull=cull)
+    got = tr._trace_prepared(frame, eye[None, :].copy(), d, start, tmax, tr.DEFAULT_STEP_CAP,
+                             culls, seq=perm)
     monkeypatch.setattr(tr, "EYE_FRAME_RAYS_PER_POINT", 0)  # one origin row, not translated
-    row = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start, tmax,
-                             tr.DEFAULT_STEP_CAP, seq=perm, cull=cull)
-    one = tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start[:1], tmax,
-                             tr.DEFAULT_STEP_CAP, seq=perm, cull=cull)
+    row = tr._trace_prepared(frame, eye[None, :].copy(), d, start, tmax, tr.DEFAULT_STEP_CAP,
+                             culls, seq=perm)
+    one = tr._trace_prepared(frame, eye[None, :].copy(), d, start[:1], tmax,
+                             tr.DEFAULT_STEP_CAP, culls, seq=perm)
     assert (ref["face"] >= 0).mean() > 0.3 and (ref["face"] < 0).mean() > 0.05
     for key in tr._RAY_KEYS:
         np.testing.assert_array_equal(got[key], ref[key], err_msg=key)
         np.testing.assert_array_equal(row[key], ref[key], err_msg=key)
         np.testing.assert_array_equal(one[key], ref[key], err_msg=key)
     if precision == "float32":  # the float64 retry of capped rays, with one shared start tet
-        pts64 = topo.points(sphere_scene, "float64")
-        runs = [tr._trace_rays_full(topo, pts64, pts, "float32", True, eye[None, :].copy(), d, s,
-                                    tmax, 3)
+        runs = [tr.trace_rays(frame, eye[None, :].copy(), d, s, tmax, 3, tr.Culls(),
+                              fallback=True)
                 for s in (start, start[:1])]
         assert runs[0][1] > 100 and runs[1][1] == runs[0][1]  # rays retried
         for key in tr._RAY_KEYS:
             np.testing.assert_array_equal(runs[1][0][key], runs[0][0][key], err_msg=key)
     with pytest.raises(ValueError, match="start must hold one tet or one per ray"):
-        tr._trace_prepared(topo, pts, precision, eye[None, :].copy(), d, start[:2], tmax,
-                           tr.DEFAULT_STEP_CAP)
+        tr._trace_prepared(frame, eye[None, :].copy(), d, start[:2], tmax, tr.DEFAULT_STEP_CAP,
+                           tr.Culls())
 
 
 def _box_rays(precision, seed, n=20000):
     """A Kuhn grid whose constrained box fills 1/216 of the domain, and n random rays from
-    inside the domain: (topology, points, origins, directions, start tets)."""
-    from deformtet.accel import tetwalk as tr
-
+    inside the domain: (the frame in that precision, origins, directions, start tets)."""
     mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
     rng = np.random.default_rng(seed)
     o = rng.uniform(3.3, 8.7, (n, 3))
     d = unit(rng.normal(size=(n, 3)))
-    topo = tr._topology(mesh)
-    pts = topo.points(mesh, precision)
-    start, _ = tr._start_tets(topo, topo.points(mesh, "float64"), o)
-    return topo, pts, o, d, start
+    frame = walk_frame(mesh, precision)
+    return frame, o, d, start_tets(frame, o)
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_early_exit_beyond_the_surface_box_changes_no_result(precision):
     """Rays that leave the constrained faces' bounding box for good stop there as misses: every
     face and depth must equal those of the walk run to the domain boundary, with fewer tets."""
-    from deformtet.accel import tetwalk as tr
-
-    topo, pts, o, d, start = _box_rays(precision, seed=8)
+    frame, o, d, start = _box_rays(precision, seed=8)
     n = len(d)
     tmax = np.full(n, np.inf)
-    masks = tr.cull_masks(topo, pts)
+    masks = C.cull_masks(frame.layout, frame.pts)
     assert masks.any()
-    full = tr._trace_prepared(topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
-                              cull=False)
-    cut = tr._trace_prepared(topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
-                             cull=masks, hull=False)
+    full = tr._trace_prepared(frame, o, d, start, tmax, tr.DEFAULT_STEP_CAP, TO_THE_END)
+    cut = tr._trace_prepared(frame, o, d, start, tmax, tr.DEFAULT_STEP_CAP,
+                             tr.Culls(masks=masks, kdop=tr.OFF))
     np.testing.assert_array_equal(cut["face"], full["face"])
     np.testing.assert_array_equal(cut["t"], full["t"])
     np.testing.assert_array_equal(cut["status"], full["status"])
@@ -486,25 +483,24 @@ def test_no_masks_walk_equals_the_all_zero_masks_walk(precision):
     (the first copy, testing each face and never exiting): rays starting inside tets, rays
     passing through a given triangle, rays starting on a face (as shadow rays do) and rays
     stopped by a small step cap; with the real masks the misses end earlier."""
-    from deformtet.accel import tetwalk as tr
-
-    topo, pts, o, d, start = _box_rays(precision, seed=9)
+    frame, o, d, start = _box_rays(precision, seed=9)
     n = len(d)
-    zero = np.zeros(topo.n_points, np.uint32)
-    assert tr._no_cull(topo).shape == (0,)
+    zero = np.zeros(frame.layout.n_points, np.uint32)
+    assert C.NO_MASKS.shape == (0,)
 
     def both(o, d, start, cap=tr.DEFAULT_STEP_CAP, **kw):
-        args = (topo, pts, precision, np.ascontiguousarray(o), np.ascontiguousarray(d), start,
+        args = (frame, np.ascontiguousarray(o), np.ascontiguousarray(d), start,
                 np.full(len(d), np.inf), cap)
-        none = tr._trace_prepared(*args, cull=tr._no_cull(topo), hull=False, **kw)
-        zeros = tr._trace_prepared(*args, cull=zero, hull=False, **kw)
+        none = tr._trace_prepared(*args, tr.Culls(masks=C.NO_MASKS, kdop=tr.OFF), **kw)
+        zeros = tr._trace_prepared(*args, tr.Culls(masks=zero, kdop=tr.OFF), **kw)
         for key in tr._RAY_KEYS:
             np.testing.assert_array_equal(none[key], zeros[key], err_msg=key)
+        assert len(none["masks"]) == 0 and none["masks"].dtype == np.uint32
         return none
 
     none = both(o, d, start)
-    cut = tr._trace_prepared(topo, pts, precision, o, d, start, np.full(n, np.inf),
-                             tr.DEFAULT_STEP_CAP, cull=tr.cull_masks(topo, pts), hull=False)
+    cut = tr._trace_prepared(frame, o, d, start, np.full(n, np.inf), tr.DEFAULT_STEP_CAP,
+                             tr.Culls(masks=C.cull_masks(frame.layout, frame.pts), kdop=tr.OFF))
     np.testing.assert_array_equal(cut["face"], none["face"])
     assert (cut["steps"] < none["steps"]).sum() > 0.1 * n
     hit = np.flatnonzero(none["face"] >= 0)
@@ -514,7 +510,7 @@ def test_no_masks_walk_equals_the_all_zero_masks_walk(precision):
     assert (through["face"][hit] != none["face"][hit]).mean() > 0.9
     # a step cap most rays reach
     capped = both(o, d, start, cap=4)
-    assert (capped["status"] == tr._k.ST_CAP).sum() > 0.3 * n
+    assert (capped["status"] == K.ST_CAP).sum() > 0.3 * n
     # from the hit point back into the tet the hit left through (the shadow rays' start)
     ph = o[hit] + none["t"][hit, None] * d[hit]
     back = both(ph, -d[hit], none["tet"][hit], start_face=none["lface"][hit].astype(np.int8),
@@ -526,21 +522,20 @@ def test_chunk_size_changes_no_result(monkeypatch):
     """The rays' split into parallel tasks (``_chunk_size``) changes no output and drops no
     ray: tasks of 1, 7 (a partial last one), 64 and 1,024 rays, and the default; the default
     shrinks its tasks for few rays, down to 64."""
-    from deformtet.accel import tetwalk as tr
-    from deformtet.accel._kernels import walk as K
+    from deformtet.accel._kernels import walk as KW
 
-    assert K._chunk_size(10**6, 2) == 1024 and K._chunk_size(16384, 2) == 1024
-    assert K._chunk_size(16383, 2) == 512 and K._chunk_size(100, 4) == 64
-    topo, pts, o, d, start = _box_rays("float64", seed=10, n=5000)
+    assert KW._chunk_size(10**6, 2) == 1024 and KW._chunk_size(16384, 2) == 1024
+    assert KW._chunk_size(16383, 2) == 512 and KW._chunk_size(100, 4) == 64
+    frame, o, d, start = _box_rays("float64", seed=10, n=5000)
 
     def run():
-        return tr._trace_prepared(topo, pts, "float64", o, d, start, np.full(len(d), np.inf),
-                                  tr.DEFAULT_STEP_CAP, hull=False)
+        return tr._trace_prepared(frame, o, d, start, np.full(len(d), np.inf),
+                                  tr.DEFAULT_STEP_CAP, tr.Culls(kdop=tr.OFF))
 
     ref = run()
     assert (ref["steps"] > 0).mean() > 0.5 and (ref["face"] >= 0).mean() > 0.1
     for ch in (1, 7, 64, 1024):
-        monkeypatch.setattr(K, "_chunk_size", lambda n, threads, ch=ch: ch)
+        monkeypatch.setattr(KW, "_chunk_size", lambda n, threads, ch=ch: ch)
         got = run()
         for key in tr._RAY_KEYS:
             np.testing.assert_array_equal(got[key], ref[key], err_msg=f"{key}, {ch} rays")
@@ -552,17 +547,15 @@ def test_early_exit_masks_widen_the_box(precision):
     for faces beyond the widened slabs: never on a face whose vertices all lie on the
     constrained box (they touch its planes: a narrowed slab would mark the box's own faces and
     stop rays before they hit them), always on a face a full grid step beyond a plane."""
-    from deformtet.accel import tetwalk as tr
-
     mesh = kuhn_box_mesh(n=12, lo=5, hi=7)
-    topo = tr._topology(mesh)
-    pts = topo.points(mesh, precision)
-    vm = tr.cull_masks(topo, pts)
+    lay = layout(mesh)
+    pts = lay.points(mesh, precision)
+    vm = C.cull_masks(lay, pts)
     assert vm.shape == (len(pts),)
-    fv = topo.rec[:, :4][:, K._FVA]  # (m, 4, 3) layout vertex ids of each local face
+    fv = lay.rec[:, :4][:, K._FVA]  # (m, 4, 3) layout vertex ids of each local face
     masks = np.bitwise_and.reduce(vm[fv], axis=2)  # (m, 4): a face's bits, as the walk forms them
     on_surf = np.zeros(len(pts), bool)
-    on_surf[topo.surf_verts] = True
+    on_surf[lay.surf_verts] = True
     touching = on_surf[fv].all(axis=2)
     assert touching.sum() > 100
     assert not masks[touching].any()
@@ -615,15 +608,13 @@ def test_kdop_cull_is_conservative(precision):
     """The k-DOP ray cull never culls a ray that meets the exact k-DOP of the constrained
     vertices (rays aimed exactly at those vertices graze it), and does cull every ray that misses
     it by a clear gap (against an exact rational slab test)."""
-    from deformtet.accel import tetwalk as tr
-
     rng = np.random.default_rng(11)
     pts = rng.normal(size=(40, 3)) * [3.0, 1.0, 2.0] + [10.0, -4.0, 7.0]
     if precision == "float32":
         pts = pts.astype(np.float32).astype(np.float64)
     sv = np.arange(len(pts))
     kd = np.empty(26)
-    K._kdop_bounds(pts, sv, tr.KDOP_MARGIN[precision], 60.0, kd)
+    KD._kdop_bounds(pts, sv, C.KDOP_MARGIN[precision], 60.0, kd)
     slabs = exact_kdop(pts)
     hits = misses = 0
     for i in range(600):
@@ -636,8 +627,8 @@ def test_kdop_cull_is_conservative(precision):
         else:
             d = unit(rng.normal(size=(1, 3)))[0]
         ab = np.empty(26)
-        K._kdop_offsets(o[0], o[1], o[2], kd, ab)
-        culled = K._kdop_miss(d[0], d[1], d[2], ab)
+        KD._kdop_offsets(o[0], o[1], o[2], kd, ab)
+        culled = KD._kdop_miss(d[0], d[1], d[2], ab)
         if i % 3 == 0:
             assert not culled, (o, d)
         if culled:
@@ -667,11 +658,45 @@ def test_tetwalk_accelerator_interface(sphere_scene):
     o = rng.uniform(-1.5, 1.5, (1000, 3))
     d = unit(rng.normal(size=(1000, 3)))
     acc = TetWalk(sphere_scene)
-    t, face = acc.intersect(o, d)
-    t2, face2, _ = intersect(sphere_scene, o, d)
-    np.testing.assert_array_equal(face, face2)
-    np.testing.assert_array_equal(t, t2)
-    assert acc.lost == 0
+    h = acc.intersect(o, d)
+    ref = intersect(sphere_scene, o, d)
+    np.testing.assert_array_equal(h.face, ref.face)
+    np.testing.assert_array_equal(h.t, ref.t)
+    np.testing.assert_array_equal(h.cost, ref.steps)  # cost: tets visited
+    assert len(h) == 1000 and acc.last is not None and acc.last.lost == 0
+    np.testing.assert_array_equal(acc.last.face, ref.face)
+    c = h.counters
+    assert c.rays == 1000 and c.lost == 0 and c.step_cap_hits == 0
+    assert c.precision_used == "float64" and c.start_searches == ref.start_searches
+    assert 0.2 < (h.face >= 0).mean() < 1.0
+    np.testing.assert_array_equal(acc.bounds(), sphere_scene.bounds)
+    # occluded: a hit strictly before t_max
+    tm = np.where(h.face >= 0, np.where(np.arange(1000) % 2 == 0, 0.5, 2.0) * h.t, 10.0)
+    np.testing.assert_array_equal(acc.occluded(o, d, tm), (h.face >= 0) & (tm > h.t))
+    # its options, precision and step cap are those of intersect()
+    acc32 = TetWalk(sphere_scene, precision="float32", step_cap=3,
+                    options=WalkOptions(fallback=False))
+    h32 = acc32.intersect(o, d)
+    r32 = intersect(sphere_scene, o, d, precision="float32", step_cap=3,
+                    options=WalkOptions(fallback=False))
+    np.testing.assert_array_equal(h32.face, r32.face)
+    np.testing.assert_array_equal(h32.cost, r32.steps)
+    assert h32.counters.precision_used == "float32"
+    assert h32.counters.step_cap_hits == r32.step_cap_hits > 100 and r32.retried == 0
+    # update(): the next frame's points
+    p = sphere_scene.points
+    moved = sphere_scene.with_points(p + 0.02 * np.sin(3 * p[:, [1, 2, 0]]))
+    acc.update(moved)
+    assert acc.mesh is moved
+    hm = acc.intersect(o, d)
+    rm = intersect(moved, o, d)
+    np.testing.assert_array_equal(hm.face, rm.face)
+    np.testing.assert_array_equal(hm.t, rm.t)
+    assert (hm.t != h.t).any()
+    for bad, msg in ((dict(step_cap=0), "step_cap"), (dict(options={"kdop": False}), "options"),
+                     (dict(precision="float16"), "precision")):
+        with pytest.raises(ValueError, match=msg):
+            TetWalk(sphere_scene, **bad)
 
 
 # ----------------------------------------------------------------------------- location
@@ -728,7 +753,7 @@ def elephant():
 def test_agrees_with_embree_on_elephant(elephant, precision):
     pytest.importorskip("embreex", reason="the embree extra (embreex) is the anchor")
     from deformtet.render.camera import Camera
-    from deformtet.accel.embree import EmbreeScene
+    from deformtet.accel.embree import EmbreeBVH
 
     lo, hi = elephant.bounds
     cam = Camera(eye=[0.1, 0.2, 0.6], target=[0.0, 0.0, 0.0], fov_deg=60, width=128,
@@ -737,8 +762,9 @@ def test_agrees_with_embree_on_elephant(elephant, precision):
     o, d = cam.rays()
     res = intersect(elephant, o, d, precision=precision)
     assert res.lost == 0 and res.step_cap_hits == 0
-    es = EmbreeScene(elephant.points, elephant.surface_faces)
-    te, fe = es.intersect(o, d)  # Embree's face, t recomputed in float64 on that face
+    eh = EmbreeBVH(elephant).intersect(o, d)  # Embree's face, t recomputed in float64 on it
+    te, fe = eh.t, eh.face
+    assert eh.cost is None and eh.counters.rays == len(d)
     hit_agree = ((res.face >= 0) == (fe >= 0)).mean()
     assert hit_agree >= 0.9999
     assert (fe >= 0).mean() > 0.3
@@ -751,29 +777,28 @@ def test_agrees_with_embree_on_elephant(elephant, precision):
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
     """With the k-DOP ray cull on, rays from one origin outside the k-DOP take no early-exit
-    masks (``trace._kdop_replaces_masks``): their tets per ray are those of a trace given no
+    masks (``culls.kdop_replaces_masks``): their tets per ray are those of a trace given no
     masks, not those of one given them.  From an origin inside the k-DOP (the gap between two
     boxes), and for rays with their own origins, the masks stay.  The faces and depths are the
     same every way; ``intersect`` with one origin follows the same rule."""
-    from deformtet.accel import tetwalk as tr
-
     mesh = two_boxes_mesh()
-    topo = tr._topology(mesh)
-    pts = topo.points(mesh, precision)
-    pts64 = topo.points(mesh, "float64")
-    masks = tr.cull_masks(topo, pts)
+    frame = walk_frame(mesh, precision)
+    lay, pts = frame.layout, frame.pts
+    masks = C.cull_masks(lay, pts)
     rng = np.random.default_rng(21)
     d = unit(rng.normal(size=(3000, 3)))
     tmax = np.full(len(d), np.inf)
     for eye, inside in (((0.6, 7.3, 0.45), False), ((4.1, 3.9, 4.3), True)):
         eye = np.array(eye)[None, :]
-        hull = tr.kdop_bounds(topo, pts, precision, eye)
-        assert tr._kdop_replaces_masks(hull, eye) is (not inside)
-        start, _ = tr._start_tets(topo, pts64, eye)
-        args = (topo, pts, precision, eye, d, start, tmax, tr.DEFAULT_STEP_CAP)
-        default = tr._trace_prepared(*args)
-        bare = tr._trace_prepared(*args, cull=tr._no_cull(topo))
-        masked = tr._trace_prepared(*args, cull=masks)
+        hull = C.kdop_bounds(lay, pts, precision, eye)
+        assert C.kdop_replaces_masks(hull, eye) is (not inside)
+        start = start_tets(frame, eye)
+        args = (frame, eye, d, start, tmax, tr.DEFAULT_STEP_CAP)
+        default = tr._trace_prepared(*args, tr.Culls())
+        bare = tr._trace_prepared(*args, tr.Culls(masks=C.NO_MASKS))
+        masked = tr._trace_prepared(*args, tr.Culls(masks=masks))
+        # the masks the default trace resolved to
+        np.testing.assert_array_equal(default["masks"], masks if inside else C.NO_MASKS)
         for r in (bare, masked):
             np.testing.assert_array_equal(r["face"], default["face"])
             np.testing.assert_array_equal(r["t"], default["t"])
@@ -781,38 +806,47 @@ def test_kdop_cull_replaces_the_early_exit_for_an_eye_outside_it(precision):
         assert (masked["steps"] < bare["steps"]).sum() > 20
         want = masked if inside else bare
         np.testing.assert_array_equal(default["steps"], want["steps"])
-        got = intersect(mesh, eye[0], d, precision=precision, fallback=False)
+        got = intersect(mesh, eye[0], d, precision=precision,
+                        options=WalkOptions(fallback=False))
         np.testing.assert_array_equal(got.steps, want["steps"])
         np.testing.assert_array_equal(got.face, default["face"])
     # rays with their own origins (all outside the k-DOP) keep the masks
     o = np.broadcast_to(np.array([0.6, 7.3, 0.45]), d.shape) + 0.01 * rng.random(d.shape)
     o = np.ascontiguousarray(o)
-    start, _ = tr._start_tets(topo, pts64, o)
-    hull = tr.kdop_bounds(topo, pts, precision, o)
-    assert not tr._kdop_replaces_masks(hull, o)
-    args = (topo, pts, precision, o, d, start, tmax, tr.DEFAULT_STEP_CAP)
-    default = tr._trace_prepared(*args)
-    masked = tr._trace_prepared(*args, cull=masks)
+    start = start_tets(frame, o)
+    hull = C.kdop_bounds(lay, pts, precision, o)
+    assert not C.kdop_replaces_masks(hull, o)
+    args = (frame, o, d, start, tmax, tr.DEFAULT_STEP_CAP)
+    default = tr._trace_prepared(*args, tr.Culls())
+    masked = tr._trace_prepared(*args, tr.Culls(masks=masks))
     np.testing.assert_array_equal(default["steps"], masked["steps"])
-    # and with no k-DOP there is nothing to replace them: an empty hull keeps the masks
-    assert not tr._kdop_replaces_masks(np.empty(0), eye)
+    np.testing.assert_array_equal(default["masks"], masks)
+    np.testing.assert_array_equal(C.default_masks(lay, pts, len(d), hull, o), masks)
+    # and with no k-DOP there is nothing to replace them: an empty hull keeps the masks for an
+    # eye outside the k-DOP too (unless the rays are too few to repay them)
+    outside = np.array([[0.6, 7.3, 0.45]])
+    assert C.kdop_replaces_masks(C.kdop_bounds(lay, pts, precision, outside), outside)
+    assert not C.kdop_replaces_masks(C.NO_KDOP, outside)
+    np.testing.assert_array_equal(C.default_masks(lay, pts, len(d), C.NO_KDOP, outside), masks)
+    n_few = (len(pts) - 1) // 16
+    assert len(C.default_masks(lay, pts, n_few, C.NO_KDOP, outside)) == 0
+    np.testing.assert_array_equal(C.default_masks(lay, pts, n_few + 1, C.NO_KDOP, outside),
+                                  masks)
 
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_t_max_cut_keeps_the_walk_end(precision):
     """A hit beyond t_max is a miss at infinity (status 1, face -1) whose other outputs are
     the uncut walk's end: its tet, local face, vertex ids and barycentrics on that face."""
-    from deformtet.accel import tetwalk as tr
-
-    topo, pts, o, d, start = _box_rays(precision, seed=12, n=4000)
-    args = (topo, pts, precision, o, d, start)
-    full = tr._trace_prepared(*args, np.full(len(d), np.inf), tr.DEFAULT_STEP_CAP)
+    frame, o, d, start = _box_rays(precision, seed=12, n=4000)
+    args = (frame, o, d, start)
+    full = tr._trace_prepared(*args, np.full(len(d), np.inf), tr.DEFAULT_STEP_CAP, tr.Culls())
     hit = full["face"] >= 0
     assert hit.sum() > 400
     cut = tr._trace_prepared(*args, np.where(hit, 0.5 * full["t"], np.inf),
-                             tr.DEFAULT_STEP_CAP)
+                             tr.DEFAULT_STEP_CAP, tr.Culls())
     assert (cut["face"][hit] == -1).all() and np.isinf(cut["t"][hit]).all()
-    assert (cut["status"][hit] == tr._k.ST_MISS).all()
+    assert (cut["status"][hit] == K.ST_MISS).all()
     for key in ("steps", "tet", "lface", "bary", "vid"):
         np.testing.assert_array_equal(cut[key][hit], full[key][hit], err_msg=key)
     assert (full["bary"][hit] > 0).any(axis=1).all()
