@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from deformtet.accel.base import Hits, TraversalCounters
 from deformtet.accel.bruteforce import brute_force_intersect, ray_face_distance
-from deformtet.accel.kdtree import KdTree, TraversalCounters, nodes_visited_image
+from deformtet.accel.kdtree import KdTree, nodes_visited_image
 
 DATA = Path(__file__).resolve().parents[1] / "deformtet" / "data"
 BUILDS = [("sah", False), ("sah", True), ("binned", False), ("binned", True)]
@@ -56,6 +57,34 @@ def assert_same_hits(v, f, o, d, t, face, tk, fk, max_tie_fraction=0.005):
         tr, inside = ray_face_distance(v, f, o[diff], d[diff], fk[diff])
         assert inside.all()
         np.testing.assert_array_equal(tr, t[diff])
+
+
+def checked_hits(tree, o, d, t_max=None):
+    """``tree.intersect``, after checking the Hits it returns against the accelerator
+    interface (accel.base): shapes and dtypes, inf exactly where -1, hits within (0, t_max),
+    per-ray nodes visited in ``cost`` and triangle tests in ``counters``."""
+    h = tree.intersect(o, d, t_max)
+    n = len(np.atleast_2d(d))
+    assert isinstance(h, Hits) and isinstance(h.counters, TraversalCounters)
+    assert h.t.shape == h.face.shape == h.cost.shape == (n,)
+    assert h.t.dtype == np.float64 and h.face.dtype == np.int64 and h.cost.dtype == np.int32
+    hit = h.face >= 0
+    np.testing.assert_array_equal(np.isinf(h.t), ~hit)
+    assert (h.face < len(tree.faces)).all() and (h.face >= -1).all()
+    tm = np.broadcast_to(np.inf if t_max is None else np.asarray(t_max, float), (n,))
+    assert (h.t[hit] > 0).all() and (h.t[hit] < tm[hit]).all()
+    c = h.counters
+    assert c.rays == n and c.lost == 0 and c.step_cap_hits == 0
+    assert c.steps == int(h.cost.sum()) and (h.cost >= 0).all() and (h.cost[hit] >= 1).all()
+    assert c.tri_tests.shape == (n,) and c.tri_tests.dtype == np.int32
+    assert (c.tri_tests[hit] >= 1).all() and (c.tri_tests[h.cost == 0] == 0).all()
+    return h
+
+
+def trace(tree, o, d, t_max=None):
+    """(t, face) of :func:`checked_hits`."""
+    h = checked_hits(tree, o, d, t_max)
+    return h.t, h.face
 
 
 def pinhole_rays(eye, target, fov_deg, n):
@@ -141,8 +170,8 @@ def test_watertight_closed_sphere_from_inside():
     t, face = brute_force_intersect(v, f, o, d)
     assert (face >= 0).all()
     for method, clip in BUILDS:
-        tree = KdTree.build(v, f, method=method, clip=clip)
-        tk, fk = tree.intersect(o, d)
+        tree = KdTree.from_triangles(v, f, method=method, clip=clip)
+        tk, fk = trace(tree, o, d)
         assert (fk >= 0).all(), (method, clip)
         np.testing.assert_allclose(tk, t, rtol=1e-12)
 
@@ -166,13 +195,14 @@ def test_t_max_bounds_hits():
     d = unit(np.column_stack([rng.uniform(-0.2, 0.2, (50, 2)), np.ones(50)]))
     t, face = brute_force_intersect(v, f, o, d)
     assert (face >= 0).all()
-    tree = KdTree.build(v, f)
-    t_short, f_short = tree.intersect(o, d, t_max=0.5 * t)
+    tree = KdTree.from_triangles(v, f)
+    t_short, f_short = trace(tree, o, d, t_max=0.5 * t)
     assert (f_short == -1).all() and np.isinf(t_short).all()
     # the back of the sphere: the first hit is excluded by t_max, the far one is not
-    t_far, f_far = tree.intersect(o + 1.001 * t[:, None] * d, d)
+    t_far, f_far = trace(tree, o + 1.001 * t[:, None] * d, d)
     tb, fb = brute_force_intersect(v, f, o + 1.001 * t[:, None] * d, d)
     np.testing.assert_array_equal(f_far, fb)
+    np.testing.assert_array_equal(t_far, tb)
     assert (fb >= 0).all()
 
 
@@ -193,16 +223,71 @@ def test_kdtree_equals_brute_force_random(seed, method, clip):
         v, f = integer_heightfield(rng, n=int(rng.integers(3, 9)))
     o, d = random_rays(rng, v, f, 1500)
     t, face = brute_force_intersect(v, f, o, d)
-    tree = KdTree.build(v, f, method=method, clip=clip)
-    tk, fk, counters = tree.intersect(o, d, return_stats=True)
+    tree = KdTree.from_triangles(v, f, method=method, clip=clip)
+    hits = checked_hits(tree, o, d)
+    tk, fk = hits.t, hits.face
     assert 0.2 < (face >= 0).mean()
     assert_same_hits(v, f, o, d, t, face, tk, fk)
+    counters = hits.counters
     assert isinstance(counters, TraversalCounters)
     assert (counters.tri_tests[face >= 0] >= 1).all()
-    assert (counters.nodes[face >= 0] >= 1).all()
-    lo, hi = tree.bounds
+    assert (hits.cost[face >= 0] >= 1).all()  # the old per-ray counters.nodes
+    lo, hi = tree.bounds()
     np.testing.assert_array_equal(lo, v[f].reshape(-1, 3).min(0))
     np.testing.assert_array_equal(hi, v[f].reshape(-1, 3).max(0))
+
+
+def random_t_max(rng, t):
+    """A t_max per ray whose nearest (brute-force) hit is at t: for hits, a fifth each just
+    below t, just above it, exactly t (hits need t < t_max: not occluded), unbounded, and
+    uniform up to twice the farthest hit; for misses, uniform or unbounded.  Returns
+    (t_max, kind) with kind 0..4 in that order."""
+    n = len(t)
+    hit = np.isfinite(t)
+    scale = 2.0 * t[hit].max()
+    kind = rng.integers(0, 5, n)
+    kind[~hit] = np.where(rng.random(int((~hit).sum())) < 0.5, 3, 4)
+    tm = rng.uniform(0.0, scale, n)
+    tm[kind == 0] = t[kind == 0] * (1 - 1e-9)
+    tm[kind == 1] = t[kind == 1] * (1 + 1e-9)
+    tm[kind == 2] = t[kind == 2]
+    tm[kind == 3] = np.inf
+    return tm, kind
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("method,clip", BUILDS)
+def test_kdtree_occluded_equals_intersect_and_brute_force(seed, method, clip):
+    """Shadow-ray queries: ``occluded`` is ``intersect(...).face >= 0`` and brute force's
+    (``0 < t < t_max``) on random rays with random t_max, including t_max exactly at, just
+    below and just above the nearest hit."""
+    rng = np.random.default_rng(300 + seed)
+    if seed == 0:
+        v, f = random_soup(rng, 200, 0.1)
+    elif seed == 1:
+        v, f = jittered_sphere(rng, subdiv=2)
+    else:
+        v, f = integer_heightfield(rng, n=6)
+    o, d = random_rays(rng, v, f, 3000)
+    t, face = brute_force_intersect(v, f, o, d)
+    assert 0.3 < (face >= 0).mean() < 1.0
+    tm, kind = random_t_max(rng, t)
+    tree = KdTree.from_triangles(v, f, method=method, clip=clip)
+    occ = tree.occluded(o, d, tm)
+    assert occ.shape == (len(o),) and occ.dtype == np.bool_
+    np.testing.assert_array_equal(occ, trace(tree, o, d, tm)[1] >= 0)
+    _, fb = brute_force_intersect(v, f, o, d, tm)
+    np.testing.assert_array_equal(occ, fb >= 0)
+    # the rays were made to decide each case: not a vacuous agreement
+    hit = face >= 0
+    assert not occ[hit & ((kind == 0) | (kind == 2))].any()
+    assert occ[hit & (kind == 1)].all() and occ[hit & (kind == 3)].all()
+    assert not occ[~hit].any()
+    assert 0.2 < occ[kind == 4].mean() < 0.9
+    # a scalar t_max is shared by every ray
+    for s in (0.5 * np.median(t[hit]), np.inf):
+        np.testing.assert_array_equal(tree.occluded(o, d, s),
+                                      brute_force_intersect(v, f, o, d, s)[1] >= 0)
 
 
 @pytest.mark.parametrize("method,clip", BUILDS)
@@ -226,8 +311,8 @@ def test_kdtree_grid_aligned_exact_rays(method, clip):
     d[kind == 2] = unit(tgt[kind == 2] - src[kind == 2])
     o = np.where((kind == 2)[:, None], src, tgt - 6.0 * d)
     t, face = brute_force_intersect(v, f, o, d)
-    tree = KdTree.build(v, f, method=method, clip=clip)
-    tk, fk = tree.intersect(o, d)
+    tree = KdTree.from_triangles(v, f, method=method, clip=clip)
+    tk, fk = trace(tree, o, d)
     hit = face >= 0
     assert hit.mean() > 0.5
     np.testing.assert_array_equal(fk >= 0, hit)
@@ -249,8 +334,8 @@ def test_kdtree_degenerate_inputs():
     o, d = random_rays(rng, vv, ff, 800)
     t, face = brute_force_intersect(vv, ff, o, d)
     for method, clip in BUILDS:
-        tree = KdTree.build(vv, ff, method=method, clip=clip)
-        tk, fk = tree.intersect(o, d)
+        tree = KdTree.from_triangles(vv, ff, method=method, clip=clip)
+        tk, fk = trace(tree, o, d)
         # duplicates tie exactly: compare the geometry of the face, not its copy index
         uf, canon = np.unique(np.sort(ff, 1), axis=0, return_inverse=True)
         canon = canon.ravel()
@@ -258,11 +343,11 @@ def test_kdtree_degenerate_inputs():
         ck = np.where(fk >= 0, canon[fk], -1)
         assert_same_hits(vv, uf, o, d, t, cf, tk, ck)
     # a single triangle and an empty mesh
-    tri = KdTree.build(np.eye(3), [[0, 1, 2]])
-    t1, f1 = tri.intersect([[0.0, 0.0, 0.0]], unit(np.array([[1.0, 1.0, 1.0]])))
+    tri = KdTree.from_triangles(np.eye(3), [[0, 1, 2]])
+    t1, f1 = trace(tri, [[0.0, 0.0, 0.0]], unit(np.array([[1.0, 1.0, 1.0]])))
     assert f1[0] == 0 and np.isclose(t1[0], 1 / np.sqrt(3))
-    empty = KdTree.build(np.zeros((0, 3)), np.zeros((0, 3), dtype=int))
-    te, fe = empty.intersect([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
+    empty = KdTree.from_triangles(np.zeros((0, 3)), np.zeros((0, 3), dtype=int))
+    te, fe = trace(empty, [[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
     assert fe[0] == -1 and np.isinf(te[0])
 
 
@@ -293,7 +378,7 @@ def test_kdtree_structure(method, clip):
     leaves hold only triangles whose bounding box touches their voxel; stats add up."""
     rng = np.random.default_rng(9)
     v, f = jittered_sphere(rng, subdiv=2)
-    tree = KdTree.build(v, f, method=method, clip=clip)
+    tree = KdTree.from_triangles(v, f, method=method, clip=clip)
     leaves = leaf_voxels(tree)
     st = tree.stats
     n_interior = st.n_nodes - st.n_leaves
@@ -322,23 +407,23 @@ def test_sah_builder_is_at_least_as_good_as_binned():
     """The exact sweep evaluates a superset of the binned candidates: a lower tree SAH cost."""
     m = trimesh.load(DATA / "elephant.off")
     for clip in (False, True):
-        exact = KdTree.build(m.vertices, m.faces, method="sah", clip=clip, max_depth=200)
-        binned = KdTree.build(m.vertices, m.faces, method="binned", clip=clip, max_depth=200,
-                              exact_below=0, n_bins=8)
+        exact = KdTree.from_triangles(m.vertices, m.faces, method="sah", clip=clip, max_depth=200)
+        binned = KdTree.from_triangles(m.vertices, m.faces, method="binned", clip=clip,
+                                       max_depth=200, exact_below=0, n_bins=8)
         assert exact.stats.sah_cost < binned.stats.sah_cost
 
 
 def test_clipping_reduces_references_per_leaf_cost():
     m = trimesh.load(DATA / "elephant.off")
-    plain = KdTree.build(m.vertices, m.faces, method="sah", clip=False)
-    clipped = KdTree.build(m.vertices, m.faces, method="sah", clip=True)
+    plain = KdTree.from_triangles(m.vertices, m.faces, method="sah", clip=False)
+    clipped = KdTree.from_triangles(m.vertices, m.faces, method="sah", clip=True)
     assert clipped.stats.sah_cost < plain.stats.sah_cost
 
 
 def test_cost_image_uses_given_colour():
     rng = np.random.default_rng(10)
     v, f = jittered_sphere(rng)
-    tree = KdTree.build(v, f)
+    tree = KdTree.from_triangles(v, f)
     o, d = pinhole_rays([0, 0, -3.0], [0, 0, 0], 100, 16)
     calls = {}
 
@@ -350,8 +435,8 @@ def test_cost_image_uses_given_colour():
     rgb, nodes = nodes_visited_image(tree, o, d, (16, 16), colour=colour, vmax=30)
     assert rgb.shape == (16, 16, 3) and rgb.dtype == np.uint8
     assert calls == {"shape": (16, 16), "vmax": 30}
-    _, _, counters = tree.intersect(o, d, return_stats=True)
-    np.testing.assert_array_equal(nodes.ravel(), counters.nodes)
+    hits = checked_hits(tree, o, d)
+    np.testing.assert_array_equal(nodes.ravel(), hits.cost)  # the old counters.nodes
     # rays through the centre traverse nodes; rays in the corners miss the root box
     assert nodes[8, 8] > 0 and nodes[0, 0] == 0
     with pytest.raises(ValueError, match="pixels"):
@@ -361,18 +446,28 @@ def test_cost_image_uses_given_colour():
 def test_bad_input_raises_clear_errors():
     v = np.eye(3)
     with pytest.raises(ValueError, match="faces must have shape"):
-        KdTree.build(v, [[0, 1, 2, 0]])
+        KdTree.from_triangles(v, [[0, 1, 2, 0]])
     with pytest.raises(ValueError, match="outside"):
-        KdTree.build(v, [[0, 1, 3]])
+        KdTree.from_triangles(v, [[0, 1, 3]])
     with pytest.raises(ValueError, match="finite"):
-        KdTree.build(np.array([[0, 0, np.nan], [1, 0, 0], [0, 1, 0]]), [[0, 1, 2]])
+        KdTree.from_triangles(np.array([[0, 0, np.nan], [1, 0, 0], [0, 1, 0]]), [[0, 1, 2]])
     with pytest.raises(ValueError, match="method"):
-        KdTree.build(v, [[0, 1, 2]], method="median")
-    tree = KdTree.build(v, [[0, 1, 2]])
+        KdTree.from_triangles(v, [[0, 1, 2]], method="median")
+    tree = KdTree.from_triangles(v, [[0, 1, 2]])
     with pytest.raises(ValueError, match="nonzero"):
         tree.intersect([[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0]])
     with pytest.raises(ValueError, match="same shape"):
-        tree.intersect([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+        tree.intersect([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]] * 3)
+    with pytest.raises(ValueError, match="same shape"):
+        tree.intersect([[0.0, 0.0, 0.0]] * 3, [[0.0, 0.0, 1.0]])
+    # one origin ((3,) or (1, 3)) is shared by every direction (the accelerator interface)
+    d = unit(np.array([[1.0, 1.0, 1.0], [1.0, 2.0, 1.0], [-1.0, 1.0, 1.0]]))
+    t_rep, f_rep = trace(tree, np.zeros((3, 3)), d)
+    for shared in ([0.0, 0.0, 0.0], [[0.0, 0.0, 0.0]]):
+        t_sh, f_sh = trace(tree, shared, d)
+        np.testing.assert_array_equal(t_sh, t_rep)
+        np.testing.assert_array_equal(f_sh, f_rep)
+    np.testing.assert_array_equal(f_rep, [0, 0, -1])
     with pytest.raises(ValueError, match="finite"):
         tree.intersect([[0.0, 0.0, np.inf]], [[0.0, 0.0, 1.0]])
 
@@ -382,9 +477,9 @@ def test_kdtree_elephant_equals_brute_force_on_a_subset(method):
     """The real mesh: kd-tree against the oracle on a pinhole subset of pixels."""
     m = trimesh.load(DATA / "elephant.off")
     o, d = pinhole_rays([0.3, 0.1, -1.1], [0, 0, 0], 40, 48)
-    tree = KdTree.build(m.vertices, m.faces, method=method)
+    tree = KdTree.from_triangles(m.vertices, m.faces, method=method)
     t, face = brute_force_intersect(m.vertices, m.faces, o, d)
-    tk, fk = tree.intersect(o, d)
+    tk, fk = trace(tree, o, d)
     assert (face >= 0).mean() > 0.3
     assert_same_hits(m.vertices, m.faces, o, d, t, face, tk, fk)
 
@@ -394,8 +489,8 @@ def test_binned_with_exact_sweep_everywhere_is_the_sah_tree():
     rng = np.random.default_rng(11)
     v, f = jittered_sphere(rng, subdiv=3)
     for clip in (False, True):
-        a = KdTree.build(v, f, method="sah", clip=clip)
-        b = KdTree.build(v, f, method="binned", clip=clip, exact_below=10**9)
+        a = KdTree.from_triangles(v, f, method="sah", clip=clip)
+        b = KdTree.from_triangles(v, f, method="binned", clip=clip, exact_below=10**9)
         np.testing.assert_array_equal(a._nodes, b._nodes)
         for n in np.flatnonzero((a._info & 3) == 3):
             off, cnt = a._info[n] >> 2, a._count[n]
@@ -408,7 +503,7 @@ def test_ray_origins_on_split_planes(method, clip):
     """Origins exactly on split planes of the tree, moving away from them or along them."""
     rng = np.random.default_rng(12)
     v, f = jittered_sphere(rng, subdiv=2)
-    tree = KdTree.build(v, f, method=method, clip=clip)
+    tree = KdTree.from_triangles(v, f, method=method, clip=clip)
     interior = np.flatnonzero((tree._info & 3) != 3)
     pick = rng.choice(interior, 1500)
     axis = tree._info[pick] & 3
@@ -419,7 +514,7 @@ def test_ray_origins_on_split_planes(method, clip):
     d[along, axis[along]] = 0.0
     d = unit(d)
     t, face = brute_force_intersect(v, f, o, d)
-    tk, fk = tree.intersect(o, d)
+    tk, fk = trace(tree, o, d)
     assert (face >= 0).mean() > 0.3
     assert_same_hits(v, f, o, d, t, face, tk, fk)
 
@@ -430,8 +525,8 @@ def test_parallel_build_is_the_serial_tree(monkeypatch, method, clip):
     import deformtet.accel.kdtree as kd
     monkeypatch.setattr(kd, "_MIN_TASK_TRIANGLES", 40)  # many subtree tasks
     m = trimesh.load(DATA / "elephant.off")
-    a = KdTree.build(m.vertices, m.faces, method=method, clip=clip, n_threads=1)
-    b = KdTree.build(m.vertices, m.faces, method=method, clip=clip, n_threads=3)
+    a = KdTree.from_triangles(m.vertices, m.faces, method=method, clip=clip, n_threads=1)
+    b = KdTree.from_triangles(m.vertices, m.faces, method=method, clip=clip, n_threads=3)
     np.testing.assert_array_equal(a._nodes, b._nodes)
     for n in np.flatnonzero((a._info & 3) == 3):
         off, cnt = a._info[n] >> 2, a._count[n]
@@ -452,8 +547,8 @@ def test_parallel_build_without_subtrees_and_unused_vertices(monkeypatch):
     monkeypatch.setattr(kd, "_MIN_TASK_TRIANGLES", 4)
     v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [50.0, 50.0, 50.0]])
     f = np.tile([[0, 1, 2]], (40, 1))
-    tree = KdTree.build(v, f, n_threads=2)
+    tree = KdTree.from_triangles(v, f, n_threads=2)
     assert tree.stats.n_nodes == 1 and tree.stats.n_references == 40
-    np.testing.assert_array_equal(tree.bounds, [[0, 0, 0], [1, 1, 0]])
-    t, face = tree.intersect([[0.2, 0.2, 1.0]], [[0.0, 0.0, -1.0]])
+    np.testing.assert_array_equal(tree.bounds(), [[0, 0, 0], [1, 1, 0]])
+    t, face = trace(tree, [[0.2, 0.2, 1.0]], [[0.0, 0.0, -1.0]])
     assert t[0] == 1.0 and 0 <= face[0] < 40

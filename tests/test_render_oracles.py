@@ -104,7 +104,7 @@ def _grid_rays(n_rays, rng):
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 def test_grid_scene_is_watertight_through_vertices_edges_faces(precision):
     mesh = _grid_mesh()
-    kd = KdTree.build(mesh.points, mesh.surface_faces)
+    kd = KdTree(mesh)
     rng = np.random.default_rng(11)
     total = 0
     for _ in range(5):
@@ -113,7 +113,8 @@ def test_grid_scene_is_watertight_through_vertices_edges_faces(precision):
         assert r.lost == 0, f"{r.lost} lost rays"
         assert r.step_cap_hits == 0
         assert (r.face >= 0).all(), f"{int((r.face < 0).sum())} rays aimed into the cube missed"
-        tk, fk = kd.intersect(o, d)
+        kh = kd.intersect(o, d)
+        tk, fk = kh.t, kh.face
         # an origin on the cube's surface starts in a tet on either side: the walk reports that
         # face at t = 0 or the far side, the kd-tree (hits need t > 0) the far side
         on = ((o >= 2) & (o <= 4)).all(axis=1) & ((o == 2) | (o == 4)).any(axis=1)
@@ -128,13 +129,14 @@ def test_grid_scene_is_watertight_through_vertices_edges_faces(precision):
 def test_walk_and_kdtree_agree_on_generic_grid_rays():
     """Rays between random points (no exact ties): the walk and the kd-tree agree exactly."""
     mesh = _grid_mesh()
-    kd = KdTree.build(mesh.points, mesh.surface_faces)
+    kd = KdTree(mesh)
     rng = np.random.default_rng(5)
     o = rng.uniform(0.01, 5.99, (100_000, 3))
     d = rng.normal(size=o.shape)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     r = intersect(mesh, o, d)
-    tk, fk = kd.intersect(o, d)
+    kh = kd.intersect(o, d)
+    tk, fk = kh.t, kh.face
     assert r.lost == 0 and r.step_cap_hits == 0
     assert (r.face == fk).mean() >= 0.9999
     both = (r.face >= 0) & (fk >= 0)
@@ -176,19 +178,16 @@ def test_render_matches_kdtree_and_embree(elephant_scene):
     assert r.lost == 0 and r.step_cap_hits == 0
     assert (r.face >= 0).mean() > 0.1  # the model is in view
     assert r.cost.shape == (256, 256, 3)
-    kd = KdTree.build(mesh.points, mesh.surface_faces)
+    kd = KdTree(mesh)
     k = render(mesh, cam, light=light, accelerator=kd)
+    assert r.counters["accelerator"] == "tets" and k.counters["accelerator"] == "kd-tree"
     assert (r.face == k.face).mean() >= 0.9999
     both = (r.face >= 0) & (k.face >= 0)
     assert np.allclose(r.depth[both], k.depth[both], rtol=1e-9)
     assert np.isinf(r.depth[r.face < 0]).all()
-    from deformtet.accel.embree import has_embree
-
-    if has_embree():
-        from deformtet.accel.embree import EmbreeScene
-
-        e = render(mesh, cam, light=light, accelerator=EmbreeScene(mesh.points,
-                                                                     mesh.surface_faces))
+    if dt.has_embree():
+        e = render(mesh, cam, light=light, accelerator=dt.EmbreeBVH(mesh))
+        assert e.counters["accelerator"] == "embree"
         assert (r.face == e.face).mean() >= 0.9999
     # shadows: some lit pixels are darker with shadows than without
     ns = render(mesh, cam, light=light, shadows=False)
@@ -204,10 +203,12 @@ def test_render_deformed_frame_matches_kdtree(elephant_scene):
     cur = mesh.with_points(fields.advect(f, mesh.points, 0.0, 0.05))
     assert dt.validate(cur).ok
     r = render(cur, cam, light=(1.0, 2.0, 1.5))
-    k = render(cur, cam, light=(1.0, 2.0, 1.5),
-               accelerator=KdTree.build(cur.points, cur.surface_faces))
+    k = render(cur, cam, light=(1.0, 2.0, 1.5), accelerator=KdTree(cur))
     assert r.lost == 0
     assert (r.face == k.face).mean() >= 0.9999
+    # the deformation moved the surface in view: the frames are not the same image
+    rest = render(mesh, cam, light=(1.0, 2.0, 1.5))
+    assert (rest.face != r.face).mean() > 0.01
 
 
 def test_camera_outside_domain_is_a_clear_error(elephant_scene):
@@ -215,3 +216,208 @@ def test_camera_outside_domain_is_a_clear_error(elephant_scene):
     cam = Camera((10.0, 0.0, 0.0), (0, 0, 0), width=8, height=8)
     with pytest.raises(ValueError, match="outside the tetrahedralized domain"):
         render(mesh, cam)
+
+
+# ----------------------------------------------------------------------------------------------
+# one render driver for every accelerator
+
+NEEDS_EMBREE = pytest.mark.skipif(
+    not dt.has_embree(),
+    reason="embreex is not installed (the optional extra: pip install deformtet[embree])")
+ACCELERATORS = {"tets": dt.TetWalk, "kd-tree": dt.KdTree, "embree": dt.EmbreeBVH,
+                "brute force": dt.BruteForce}
+NAMES = ["tets", "kd-tree", pytest.param("embree", marks=NEEDS_EMBREE), "brute force"]
+OTHERS = ["kd-tree", pytest.param("embree", marks=NEEDS_EMBREE), "brute force"]
+REBUILT = ["kd-tree", pytest.param("embree", marks=NEEDS_EMBREE)]
+LIGHT = (1.0, 2.0, 1.5)
+
+
+@pytest.fixture(scope="module")
+def elephant_frames(elephant_scene):
+    """The elephant at rest and a frame of a twist about y (every tet vertex advected)."""
+    import fields
+
+    mesh, cam = elephant_scene
+    flow = fields.Twist(axis=(0, 1, 0), radius=0.7, strength=0.3)
+    cur = mesh.with_points(fields.advect(flow, mesh.points, 0.0, 0.05))
+    assert dt.validate(cur).ok
+    assert np.array_equal(cur.surface_faces, mesh.surface_faces)  # the same topology
+    return {"rest": mesh, "deformed": cur}, cam
+
+
+@pytest.fixture(scope="module")
+def frame_renders(elephant_frames):
+    """(name, frame) -> RenderResult: each accelerator is built on the rest frame, renders it,
+    then renders the deformed frame (the driver brings it there with ``update``)."""
+    frames, cam = elephant_frames
+    done = {}
+
+    def get(name, frame):
+        if (name, frame) not in done:
+            acc = ACCELERATORS[name](frames["rest"])
+            for f in ("rest", "deformed"):
+                done[name, f] = render(frames[f], cam, light=LIGHT, accelerator=acc)
+                assert acc.mesh is frames[f]
+        return done[name, frame]
+
+    return get
+
+
+def _hit_points(cam, r):
+    """Per pixel (row-major): the primary ray's direction and hit point eye + depth d."""
+    _, d = cam.rays()
+    t = r.depth.reshape(-1)
+    p = np.asarray(cam.eye, float) + np.where(np.isfinite(t), t, 0.0)[:, None] * d
+    return d, p
+
+
+def _brute_occluded(mesh, origin, light, skip_face=-1):
+    """Brute force: is anything hit on the way from origin to the light (0 < t < distance),
+    the face skip_face left out (the shadow ray's own face)?"""
+    keep = np.arange(len(mesh.surface_faces)) != skip_face
+    d = np.asarray(light, float) - origin
+    dist = np.linalg.norm(d)
+    _, f = brute_force_intersect(mesh.points, mesh.surface_faces[keep], origin[None],
+                                 (d / dist)[None], dist)
+    return bool(f[0] >= 0)
+
+
+@pytest.mark.parametrize("frame", ["rest", "deformed"])
+@pytest.mark.parametrize("name", OTHERS)
+def test_render_is_the_same_through_every_accelerator(elephant_frames, frame_renders, frame,
+                                                       name):
+    """render(mesh, cam, accelerator=X) for the walk, the kd-tree, Embree and brute force:
+    the same coverage cull, faces on >= 99.99 % of the pixels, and where the faces agree the
+    same depth (1e-9 relative), shadowed mask and image.  Shadow rays of the other
+    accelerators start off the surface by SHADOW_OFFSET_REL_DIAG of the domain diagonal (the
+    walk's start on the hit face, by ray connectivity): a pixel whose shadowed flag differs
+    must be one where brute force from the exact hit point and from the offset one differ
+    as the two renders do; those are counted and bounded."""
+    from deformtet.accel.base import SHADOW_OFFSET_REL_DIAG
+
+    frames, cam = elephant_frames
+    mesh = frames[frame]
+    w = frame_renders("tets", frame)
+    x = frame_renders(name, frame)
+    n = w.face.size
+    assert w.counters["accelerator"] == "tets" and x.counters["accelerator"] == name
+    assert x.counters["precision_used"] == ("float32" if name == "embree" else "float64")
+    assert w.counters["coverage_culled"] == x.counters["coverage_culled"] > 0.5 * n
+    assert w.lost == x.lost == 0 and w.step_cap_hits == x.step_cap_hits == 0
+    assert (w.steps >= 0).all()
+    if name == "kd-tree":
+        assert (x.steps[x.face >= 0] >= 1).all()
+    else:
+        assert (x.steps == -1).all()  # no traversal cost reported
+    assert 0.1 < (w.face >= 0).mean() < 0.9  # the model is in view, with background around
+    agree = w.face == x.face
+    assert agree.mean() >= 0.9999, f"{int((~agree).sum())} of {n} pixels hit other faces"
+    hit = agree & (w.face >= 0)
+    np.testing.assert_allclose(x.depth[hit], w.depth[hit], rtol=1e-9, atol=0)
+    assert np.isinf(x.depth[agree & (w.face < 0)]).all()
+    assert w.shadowed[hit].sum() > 100  # shadows are in the picture
+    # shadow flags: equal but where the exact and the offset shadow rays really differ
+    differ = np.flatnonzero((agree & (w.shadowed != x.shadowed)).reshape(-1))
+    assert len(differ) <= 1e-4 * n, f"{len(differ)} pixels are shadowed differently"
+    d, p = _hit_points(cam, w)
+    lo, hi = mesh.bounds
+    eps = SHADOW_OFFSET_REL_DIAG * float(np.linalg.norm(hi - lo))
+    pts, faces = mesh.points, mesh.surface_faces
+    for k in differ:
+        f0 = int(w.face.reshape(-1)[k])
+        a, b, c = pts[faces[f0]]
+        nrm = np.cross(b - a, c - a)
+        nrm /= np.linalg.norm(nrm)
+        nrm = -nrm if nrm @ d[k] > 0 else nrm  # facing the camera ray
+        assert _brute_occluded(mesh, p[k], LIGHT, skip_face=f0) == w.shadowed.reshape(-1)[k]
+        assert _brute_occluded(mesh, p[k] + eps * nrm, LIGHT) == x.shadowed.reshape(-1)[k]
+    same = agree & (w.shadowed == x.shadowed)
+    np.testing.assert_array_equal(x.image[same], w.image[same])
+    # a pixel shadowed in one render only is darker there
+    sh_w = (agree & w.shadowed & ~x.shadowed)
+    sh_x = (agree & x.shadowed & ~w.shadowed)
+    assert (w.image[sh_w].astype(int) <= x.image[sh_w]).all()
+    assert (x.image[sh_x].astype(int) <= w.image[sh_x]).all()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_accelerator_has_the_interface(elephant_frames, name):
+    """update, intersect, occluded and bounds on every accelerator, each checked against brute
+    force on the deformed frame (rays from the eye through the surface's vertices' region)."""
+    frames, cam = elephant_frames
+    rest, cur = frames["rest"], frames["deformed"]
+    acc = ACCELERATORS[name](rest)
+    assert isinstance(acc, dt.Accelerator) and acc.name == name
+    for method in ("update", "intersect", "occluded", "bounds"):
+        assert callable(getattr(acc, method)), method
+    acc.update(cur)
+    assert acc.mesh is cur
+    surf = cur.points[np.unique(cur.surface_faces)]
+    box = acc.bounds()
+    assert box.shape == (2, 3) and box.dtype == np.float64
+    assert (box[0] <= surf.min(0)).all() and (box[1] >= surf.max(0)).all()
+    rng = np.random.default_rng(31)
+    eye = np.asarray(cam.eye, float)
+    tgt = surf[rng.integers(0, len(surf), 2000)] + rng.normal(0, 0.01, (2000, 3))
+    d = tgt - eye
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(eye, d.shape).copy()
+    tb, fb = brute_force_intersect(cur.points, cur.surface_faces, o, d)
+    h = acc.intersect(o, d)
+    assert isinstance(h, dt.Hits) and isinstance(h.counters, dt.TraversalCounters)
+    assert h.t.shape == h.face.shape == (len(d),) and h.counters.rays == len(d)
+    assert h.t.dtype == np.float64 and h.face.dtype == np.int64
+    np.testing.assert_array_equal(np.isinf(h.t), h.face < 0)
+    assert 0.3 < (fb >= 0).mean() < 1.0
+    agree = h.face == fb
+    assert agree.mean() >= 0.999
+    both = agree & (fb >= 0)
+    np.testing.assert_allclose(h.t[both], tb[both], rtol=1e-9, atol=0)
+    # occluded: t_max half way to the hit (nothing before it), just past it, and unbounded
+    tm = np.where(fb >= 0, tb, 1.0) * rng.choice([0.5, 1.0 + 1e-6, np.inf], len(d))
+    occ = acc.occluded(o, d, tm)
+    assert occ.shape == (len(d),) and occ.dtype == np.bool_
+    expect = brute_force_intersect(cur.points, cur.surface_faces, o, d, tm)[1] >= 0
+    assert 0.2 < expect.mean() < 0.9
+    assert (occ == expect).mean() >= 0.999
+
+
+@pytest.mark.parametrize("name", REBUILT)
+def test_update_rebuilds_for_the_deformed_frame(elephant_frames, frame_renders, name):
+    """A KdTree / EmbreeBVH built at rest and updated to the deformed frame answers for the
+    deformed frame: rays that hit at rest and at another t after the deformation give the
+    new t, and occluded with t_max half way between the two depths flips; a tree that was
+    not rebuilt would keep the rest answers."""
+    frames, cam = elephant_frames
+    rest, cur = frames["rest"], frames["deformed"]
+    eye = np.asarray(cam.eye, float)
+    _, d = cam.rays()
+    d = d[::3]  # every third pixel
+    o = np.broadcast_to(eye, d.shape).copy()
+    t0, f0 = brute_force_intersect(rest.points, rest.surface_faces, o, d)
+    t1, f1 = brute_force_intersect(cur.points, cur.surface_faces, o, d)
+    moved = (f0 >= 0) & (f1 >= 0)
+    moved[moved] = np.abs(t1[moved] - t0[moved]) > 1e-6 * t0[moved]
+    assert moved.sum() > 0.1 * (f0 >= 0).sum()  # the twist moved most of the visible surface
+    acc = ACCELERATORS[name](rest)
+    before = acc.intersect(o, d)
+    np.testing.assert_allclose(before.t[moved], t0[moved], rtol=1e-9)
+    occ_before = acc.occluded(o[moved], d[moved], (t0[moved] + t1[moved]) / 2)
+    acc.update(cur)
+    after = acc.intersect(o, d)
+    assert (after.face == f1).mean() >= 0.9999
+    ok = moved & (after.face == f1)
+    np.testing.assert_allclose(after.t[ok], t1[ok], rtol=1e-9)
+    assert (np.abs(after.t[ok] - t0[ok]) > 1e-7 * t0[ok]).all()
+    occ_after = acc.occluded(o[moved], d[moved], (t0[moved] + t1[moved]) / 2)
+    np.testing.assert_array_equal(occ_before, t0[moved] < t1[moved])
+    np.testing.assert_array_equal(occ_after, t1[moved] < t0[moved])
+    surf = cur.points[np.unique(cur.surface_faces)]
+    np.testing.assert_array_equal(acc.bounds(), np.stack([surf.min(0), surf.max(0)]))
+    # and through the driver: the accelerator built at rest renders the deformed frame as
+    # one built for it
+    fresh = render(cur, cam, light=LIGHT, accelerator=ACCELERATORS[name](cur))
+    moved_render = frame_renders(name, "deformed")
+    np.testing.assert_array_equal(moved_render.face, fresh.face)
+    np.testing.assert_array_equal(moved_render.image, fresh.image)
+    assert (frame_renders(name, "rest").face != fresh.face).mean() > 0.01
