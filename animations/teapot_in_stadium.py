@@ -15,7 +15,7 @@ without it: traversal cost depends on local, not global, geometric complexity.
 The floor slab and the ring of :func:`stadium` overlap (the ring stands on the slab's top face),
 which TetGen refuses as a self-intersection; :func:`stadium_solid` is the same floor and stands
 merged into one closed surface, and :func:`surfaces` the input the local-complexity study
-(``deformtet.study.local``) tetrahedralizes with TetGen.
+(``deformtet.pipeline.study.local``) tetrahedralizes with TetGen.
 
     python animations/teapot_in_stadium.py [--frames N] [--size W] [--out DIR]
 """
@@ -63,7 +63,7 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     units long stays one tet face however small the model's triangles above it are. Tets then
     fan out from the model's feet across the whole floor (the flattest had a scaled Jacobian of
     3e-9), and rays crossing the stadium far from the model paid for them: 2.0-3.2x the tets of
-    the stadium alone, against 0.9-1.2x with the graded floor (``deformtet.study.local``).
+    the stadium alone, against 0.9-1.2x with the graded floor (``deformtet.pipeline.study.local``).
 
     Returns
     -------

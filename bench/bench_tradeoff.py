@@ -4,7 +4,7 @@
     PYTHONPATH=. python bench/bench_tradeoff.py --out docs/tradeoff   # the committed full run
 
 Writes REPORT.md, one CSV and JSON per table and PNG plots into the output folder; see
-``deformtet/study/`` for what each part measures.
+``deformtet/pipeline/study/`` for what each part measures.
 """
 import sys
 

@@ -29,9 +29,9 @@ from .accel.embree import EmbreeBVH, has_embree  # noqa: E402
 from .accel.kdtree import KdTree  # noqa: E402
 from .accel.tetwalk import (TetWalk, TraceResult, WalkOptions, check_float32,  # noqa: E402
                             intersect, locate)
-from .render.camera import Camera  # noqa: E402
-from .render.colormap import DEFAULT_COST_VMAX, cost_to_rgb  # noqa: E402
-from .render.driver import PointLight, RenderResult, render  # noqa: E402
+from .renderer.camera import Camera  # noqa: E402
+from .renderer.colormap import DEFAULT_COST_VMAX, cost_to_rgb  # noqa: E402
+from .renderer.driver import PointLight, RenderResult, render  # noqa: E402
 from .pipeline.policy import (FrameStep, InvalidFrameError, InversionPolicy,  # noqa: E402
                               InvertedMeshError, advance_frame)
 from .pipeline.scene import Orbit, Scene, load_scene_script, required_domain  # noqa: E402

@@ -23,7 +23,7 @@ KERNEL_MODULES = ("accel/_kernels/coverage", "accel/_kernels/hitpoints", "accel/
                   "accel/_kernels/packets", "accel/_kernels/raytri", "accel/_kernels/tiles",
                   "accel/_kernels/walk", "accel/_kernels/walk_signs", "exact/predicates",
                   "exact/validate", "mesh/metrics", "mesh/smoothing", "mesh/winding",
-                  "render/_kernels")
+                  "renderer/_kernels")
 STAMP_NAME = "deformtet-kernels.sha1"
 
 
@@ -81,11 +81,13 @@ def check_kernel_cache(pkg_dir: str | None = None, cache_dir: str | None = None)
     """Delete the kernel modules' cached kernels unless the stamp beside them matches the
     sources, and write the new stamp.  The kernels of each module are looked for in numba's
     cache directory for that module (or in ``cache_dir`` for all of them, when given).
-    Returns the number of files deleted; never raises for file-system trouble (the cache is then
-    left as it is)."""
+    Returns the number of files deleted; never raises for trouble with the cache directories
+    (the cache is then left as it is)."""
     pkg_dir = pkg_dir or os.path.dirname(os.path.abspath(__file__))
+    # a kernel module missing from the package is a bug of this list, not file-system trouble:
+    # it raises (FileNotFoundError) instead of leaving the guard silently off
+    digest = kernel_sources_digest(pkg_dir)
     try:
-        digest = kernel_sources_digest(pkg_dir)
         dirs: dict[str, list[str]] = {}
         for m in KERNEL_MODULES:
             py = os.path.join(pkg_dir, *m.split("/")) + ".py"

@@ -75,7 +75,7 @@ def tetgen_scene(off_name="elephant.off", pad=0.75, switches="pq1.5Q", max_volum
 def two_boxes_mesh():
     """Constrained boxes [1, 3]^3 and [5, 7]^3 in a Kuhn lattice of [0, 8]^3: their k-DOP holds
     the gap between them (rays through it leave the constrained faces' box by the early exit)."""
-    from deformtet.study.extremes import kuhn_lattice
+    from deformtet.pipeline.study.extremes import kuhn_lattice
 
     pts, tets = kuhn_lattice(8)
     cen = pts[tets].mean(axis=1)

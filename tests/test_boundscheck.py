@@ -14,8 +14,8 @@ SCRIPT = textwrap.dedent("""
     import numpy as np
     from deformtet import TetMesh, WalkOptions, intersect, render
     from deformtet.accel import tetwalk as trace
-    from deformtet.render.camera import Camera
-    from deformtet.study.extremes import kuhn_lattice
+    from deformtet.renderer.camera import Camera
+    from deformtet.pipeline.study.extremes import kuhn_lattice
 
     pts, tets = kuhn_lattice(6)
     cen = pts[tets].mean(axis=1)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from deformtet.render.camera import Camera
+from deformtet.renderer.camera import Camera
 
 
 def test_rays_shape_order_and_unit_length():

@@ -7,7 +7,7 @@ import pytest
 from deformtet import Camera, render
 from deformtet.accel.bruteforce import brute_force_intersect
 from deformtet.accel.tetwalk import F32_MAX_ROUNDING_REL, WalkOptions, check_float32, intersect
-from deformtet.study import extremes as E
+from deformtet.pipeline.study import extremes as E
 
 RAW = WalkOptions(fallback=False)  # the float32 walk without its float64 fallback
 

@@ -52,6 +52,10 @@ def test_kernel_cache_check_covers_every_kernel_module():
                 if "njit" in src or "@intrinsic" in src:
                     found.add(os.path.relpath(os.path.join(root, name[:-3]), pkg).replace(os.sep, "/"))
     assert found and found <= set(kc.KERNEL_MODULES), found - set(kc.KERNEL_MODULES)
+    # and every listed module exists (a stale entry would make the digest fail at import)
+    missing = [m for m in kc.KERNEL_MODULES
+               if not os.path.exists(os.path.join(pkg, *m.split("/")) + ".py")]
+    assert not missing, missing
     # and the package's own stamp is current after import, beside every kernel module's cache
     import deformtet  # noqa: F401
 

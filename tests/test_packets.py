@@ -11,8 +11,8 @@ from deformtet import TetMesh, WalkOptions, render
 from deformtet.accel import culls
 from deformtet.accel import tetwalk as trace
 from deformtet.accel.walkframe import WalkFrame
-from deformtet.render.camera import Camera
-from deformtet.study.extremes import kuhn_lattice
+from deformtet.renderer.camera import Camera
+from deformtet.pipeline.study.extremes import kuhn_lattice
 
 from _meshes import two_boxes_mesh
 from _walk import TO_THE_END, start_tets, walk_frame

@@ -4,9 +4,9 @@ import pytest
 
 from deformtet import TetMesh, WalkOptions
 from deformtet.accel.base import Accelerator, Hits, TraversalCounters
-from deformtet.render.camera import Camera
-from deformtet.render.colormap import DEFAULT_COST_VMAX, cost_to_rgb
-from deformtet.render.driver import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
+from deformtet.renderer.camera import Camera
+from deformtet.renderer.colormap import DEFAULT_COST_VMAX, cost_to_rgb
+from deformtet.renderer.driver import AMBIENT, GAMMA, PALETTE, PointLight, RenderResult, render
 from deformtet.exact.predicates import orient3d_exact
 from deformtet.accel.tetwalk import intersect, locate
 
@@ -350,7 +350,7 @@ def test_tile_order_is_a_permutation_of_tiles():
 def test_gamma_encoding_by_thresholds_matches_the_formula():
     """The shader's 8-bit encoding (binary search of the step thresholds) against the direct
     round(255 v ** (1 / GAMMA)), on a dense grid, on every step and at both sides of it."""
-    from deformtet.render import _kernels as sk
+    from deformtet.renderer import _kernels as sk
 
     thr = sk.encode_thresholds(GAMMA)
     steps = thr[np.isfinite(thr)]
@@ -393,7 +393,7 @@ def test_tile_prefixes_on_a_degenerate_lattice():
     """A Kuhn lattice seen from a lattice vertex along a lattice diagonal: many camera rays run
     exactly through vertices and along edges and faces, where no sign can be certified for a
     whole tile; the renders must still be identical, with and without the prefixes."""
-    from deformtet.study.extremes import kuhn_lattice
+    from deformtet.pipeline.study.extremes import kuhn_lattice
 
     pts, tets = kuhn_lattice(8)
     cen = pts[tets].mean(axis=1)
@@ -449,7 +449,7 @@ def test_coverage_cull_on_a_degenerate_lattice():
     """Kuhn lattice cameras (rays exactly through vertices, along edges and faces, and pixel
     centres exactly on projected lattice vertices): the coverage cull changes no result in
     either precision."""
-    from deformtet.study.extremes import kuhn_lattice
+    from deformtet.pipeline.study.extremes import kuhn_lattice
 
     pts, tets = kuhn_lattice(8)
     cen = pts[tets].mean(axis=1)
@@ -480,7 +480,7 @@ def test_coverage_cull_keeps_the_float32_walks_hits():
     pixel centres, with its vertices' x rounding outwards by more than that in float32: the
     float32 walk hits there and the float64 walk misses (checked, so the setup stays sensitive),
     and the coverage cull must keep those rays (its float32 margin covers the rounding)."""
-    from deformtet.study.extremes import kuhn_lattice
+    from deformtet.pipeline.study.extremes import kuhn_lattice
 
     pts, tets = kuhn_lattice(8)
     cen = pts[tets].mean(axis=1)
@@ -604,7 +604,7 @@ def test_coverage_modes_only_for_an_eye_clear_of_its_tet(scene):
     from deformtet.accel import culls
     from deformtet.accel.locate import origin_tets
     from deformtet.accel.topology import WalkLayout, layout
-    from deformtet.study.extremes import kuhn_lattice
+    from deformtet.pipeline.study.extremes import kuhn_lattice
 
     lay = layout(scene)
     pts = lay.points(scene, "float64")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from deformtet.pipeline.cli import main
-from deformtet.study import tetra
-from deformtet.study.common import image_error, markdown_table, write_table
-from deformtet.study.report import run_study
+from deformtet.pipeline.study import tetra
+from deformtet.pipeline.study.common import image_error, markdown_table, write_table
+from deformtet.pipeline.study.report import run_study
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,11 @@
-"""The time integration study (deformtet.study.integration) at its ``tiny`` level."""
+"""The time integration study (deformtet.pipeline.study.integration) at its ``tiny`` level."""
 import math
 
 import numpy as np
 import pytest
 
-from deformtet.study import StudyResult
-from deformtet.study import integration
+from deformtet.pipeline.study import StudyResult
+from deformtet.pipeline.study import integration
 
 RK4_KEYS = {"case", "part", "points", "strength_scale", "setting", "status", "steps_per_frame",
             "courant", "seconds_per_frame", "evals_per_vertex_per_frame", "err_max", "err_rms",

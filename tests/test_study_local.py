@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from deformtet import has_tetgen
-from deformtet.study import local
-from deformtet.study.common import StudyResult
+from deformtet.pipeline.study import local
+from deformtet.pipeline.study.common import StudyResult
 
 pytestmark = pytest.mark.skipif(not has_tetgen(), reason="the study measures TetGen meshes")
 

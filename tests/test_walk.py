@@ -13,7 +13,7 @@ from deformtet.accel._kernels import walk_signs as K
 from deformtet.accel.tetwalk import TetWalk, WalkOptions, intersect, locate
 from deformtet.accel.topology import layout
 from deformtet.exact.predicates import orient3d_exact
-from deformtet.study.extremes import kuhn_lattice
+from deformtet.pipeline.study.extremes import kuhn_lattice
 
 from _meshes import two_boxes_mesh
 from _walk import TO_THE_END, start_tets, walk_frame
@@ -752,7 +752,7 @@ def elephant():
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_agrees_with_embree_on_elephant(elephant, precision):
     pytest.importorskip("embreex", reason="the embree extra (embreex) is the anchor")
-    from deformtet.render.camera import Camera
+    from deformtet.renderer.camera import Camera
     from deformtet.accel.embree import EmbreeBVH
 
     lo, hi = elephant.bounds

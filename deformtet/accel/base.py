@@ -17,7 +17,7 @@ type):
 ``bounds() -> (2, 3)``
     The box the accelerator answers for.
 
-The render driver (:func:`deformtet.render.render`) calls two more methods, ``trace_camera``
+The render driver (:func:`deformtet.render`) calls two more methods, ``trace_camera``
 and ``trace_shadows``, whose defaults here are built on ``intersect`` and ``occluded``; an
 accelerator overrides them only with what is its own method (the tet walk's tile prefixes, and
 its shadow rays that start in the tet the primary ray ended in).
@@ -242,7 +242,8 @@ class Accelerator(abc.ABC):
         """(2, 3) float64: min and max corner of what this accelerator answers for."""
 
     def occluded(self, origins, directions, t_max) -> np.ndarray:
-        """Whether each ray hits anything with ``0 < t < t_max``.
+        """Whether each ray hits anything with ``0 < t < t_max`` (decided in the accelerator's
+        own arithmetic: Embree's float32 query counts a hit within its rounding of ``t_max``).
 
         Returns
         -------
@@ -290,7 +291,10 @@ class Accelerator(abc.ABC):
 
         The generic version starts each shadow ray at the hit point offset along the facing
         normal by ``SHADOW_OFFSET_REL_DIAG`` of the domain diagonal (ray/triangle tests need
-        the offset to leave the surface) and asks :meth:`occluded` up to the light.
+        the offset to leave the surface) and asks :meth:`occluded` up to the light.  The offset
+        is the classic method's own error: an occluder closer to the hit point than the offset
+        (inside a sharp concave crease) is missed, which the walk, starting on the hit face,
+        does not miss.
 
         Parameters
         ----------

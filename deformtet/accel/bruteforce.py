@@ -179,6 +179,6 @@ def broadcast_origins(origins, directions):
     direction; other shapes are left to :func:`as_rays` to check."""
     o = np.asarray(origins, dtype=np.float64)
     d = np.asarray(directions, dtype=np.float64)
-    if d.ndim == 2 and (o.shape == (3,) or o.shape == (1, 3)) and len(d) != 1:
+    if d.ndim == 2 and (o.shape == (3,) or o.shape == (1, 3)):
         o = np.broadcast_to(o.reshape(1, 3), d.shape)
     return o, d

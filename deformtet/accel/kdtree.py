@@ -324,7 +324,7 @@ def nodes_visited_image(tree: KdTree, origins, directions, shape, colour=None, *
     shape : (h, w)
     colour : callable
         ``colour(cost (h, w) int32, **colour_kwargs) -> (h, w, 3) uint8``, e.g.
-        ``deformtet.render.colormap.cost_to_rgb`` (the scale of the tet walk's cost image).
+        ``deformtet.renderer.colormap.cost_to_rgb`` (the scale of the tet walk's cost image).
 
     Returns
     -------
@@ -335,6 +335,6 @@ def nodes_visited_image(tree: KdTree, origins, directions, shape, colour=None, *
     if h * w != len(origins):
         raise ValueError(f"shape {shape} has {h * w} pixels but {len(origins)} rays were given")
     if colour is None:
-        raise ValueError("pass colour=, e.g. deformtet.render.colormap.cost_to_rgb")
+        raise ValueError("pass colour=, e.g. deformtet.renderer.colormap.cost_to_rgb")
     nodes = tree.intersect(origins, directions).cost.reshape(h, w)
     return colour(nodes, **colour_kwargs), nodes

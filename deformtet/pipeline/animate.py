@@ -128,7 +128,7 @@ class _Methods:
     def render_frame(self, cur, cam, light, rec, frames_dir, i, cost_images, kd_frames):
         """Render frame i by every method, fill rec, write the frames; returns the walk's
         result."""
-        from ..render.driver import render
+        from ..renderer.driver import render
 
         self.walk.update(cur)
         res = render(cur, cam, light=light, accelerator=self.walk, cost_image=cost_images)
@@ -169,7 +169,7 @@ class _Methods:
         import fields
 
         from ..exact.validate import validate
-        from ..render.driver import render
+        from ..renderer.driver import render
 
         t = float(times[0])
         self.walk.update(mesh)

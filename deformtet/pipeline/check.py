@@ -116,7 +116,7 @@ class SceneRun:
         (last animation mesh, its time, surface vertex ids, policy) or None when a frame
         failed."""
         from ..accel.kdtree import KdTree
-        from ..render.driver import render
+        from ..renderer.driver import render
         from .animate import advect_frame_fn, inversion_policy
         from .policy import InvalidFrameError, InvertedMeshError
 

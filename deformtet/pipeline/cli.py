@@ -105,14 +105,14 @@ def _bench_scripts() -> dict:
     """bench/bench_<name>.py scripts of a source checkout (absent in a wheel install)."""
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1] / "bench"
+    root = Path(__file__).resolve().parents[2] / "bench"
     return {p.stem[len("bench_"):]: p for p in sorted(root.glob("bench_*.py"))
             if p.stem != "bench_tradeoff"}
 
 
 def _cmd_bench(args) -> int:
     if args.name == "tradeoff":
-        from ..study.report import PARTS, run_study
+        from .study.report import PARTS, run_study
 
         level = "tiny" if args.tiny else "quick" if args.quick else "full"
         out = args.out or f"out/tradeoff-{level}"

@@ -117,7 +117,7 @@ class Scene:
 
     def camera_at(self, t: float, width: int | None = None, height: int | None = None):
         """The pinhole :class:`deformtet.Camera` at time t."""
-        from ..render.camera import Camera
+        from ..renderer.camera import Camera
 
         eye, target = self.eye_target(t)
         return Camera(eye, target, fov_deg=self.fov_deg, width=width or self.width,

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..mesh.build import TETGEN_MINDIHEDRAL, TETGEN_MINRATIO
+from ...mesh.build import TETGEN_MINDIHEDRAL, TETGEN_MINRATIO
 from .common import (StudyResult, check_level, image_error, markdown_table, reference_hits,
                      savefig)
 
@@ -80,7 +80,7 @@ def models(level: str) -> list:
 def _surface(model):
     import trimesh
 
-    from ..mesh.surfaces import load_surface
+    from ...mesh.surfaces import load_surface
 
     if model == "tiny-sphere":
         s = trimesh.creation.icosphere(subdivisions=2)
@@ -91,7 +91,7 @@ def _surface(model):
 
 def scene_setup(model, size):
     """Surface, camera (the model fills the view) and the domain holding both."""
-    from ..render.camera import Camera
+    from ...renderer.camera import Camera
 
     surf = _surface(model)
     cam = Camera.framing(surf.vertices, direction=(0.0, 0.0, -1.0), fov_deg=40.0, width=size,
@@ -103,7 +103,7 @@ def scene_setup(model, size):
 
 
 def _render_stats(mesh, cam, repeats, precision="float64"):
-    from ..render.driver import render
+    from ...renderer.driver import render
 
     render(mesh, cam, precision=precision)  # warm-up: compilation, layout
     secs, prim = [], []
@@ -118,7 +118,7 @@ def _render_stats(mesh, cam, repeats, precision="float64"):
 
 def _trace_precision(mesh, o, d, repeats):
     """float64 and float32 walks of the same rays: medians and what float32 changes."""
-    from ..accel.tetwalk import intersect
+    from ...accel.tetwalk import intersect
 
     rows, out = [], {}
     for p in ("float64", "float32"):
@@ -269,7 +269,7 @@ def run(level: str = "quick", out=".", progress: bool = True) -> StudyResult:
     StudyResult
         Tables ``builds`` (one row per model and setting), ``precision`` and ``weight``.
     """
-    from ..mesh.build import tetrahedralize
+    from ...mesh.build import tetrahedralize
 
     level = check_level(level)
     out = Path(out)

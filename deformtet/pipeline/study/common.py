@@ -115,8 +115,8 @@ def median_seconds(fn, repeats: int = 5, warmup: int = 1) -> tuple:
 def reference_hits(vertices, faces, origins, directions):
     """Oracle nearest hits on a triangle soup: Embree (robust, float64 refine) when installed,
     otherwise the SAH kd-tree.  Returns ``(t (n,) inf = miss, face (n,) -1 = miss, name)``."""
-    from ..accel.embree import EmbreeBVH, has_embree
-    from ..accel.kdtree import KdTree
+    from ...accel.embree import EmbreeBVH, has_embree
+    from ...accel.kdtree import KdTree
 
     if has_embree():
         acc, name = EmbreeBVH.from_triangles(vertices, faces), "embree"

@@ -58,7 +58,7 @@ of the ``reference`` rows) and an integration part (``vol_err_vs_ref``: ``|V - V
 per tet). Only ``det_dev`` is the integrator's volume error alone.
 
 The plots and the report's notes are drawn from these tables by
-:mod:`deformtet.study.integration_report`.
+:mod:`deformtet.pipeline.study.integration_report`.
 
 Levels: ``tiny`` uses a Kuhn-subdivided grid (a few seconds, for the tests); ``quick`` the
 armadillo twist scene (every vertex for the frame and inversion parts, a random subsample of
@@ -84,7 +84,7 @@ from .common import StudyResult, check_level, median_seconds
 
 __all__ = ["run"]
 
-_ANIMATIONS = Path(__file__).resolve().parents[2] / "animations"
+_ANIMATIONS = Path(__file__).resolve().parents[3] / "animations"
 
 #: field evaluations (of the whole field) per step and per point; a splitting step applies
 #: each of the 3 shears of an ABC term as a separate exact flow (one sine and one cosine, a
@@ -160,7 +160,7 @@ def _say(progress, msg):
 
 def _kuhn_grid(n: int, lo=-1.0, hi=1.0):
     """Points and positively oriented tets of an n^3 grid of cubes, 6 Kuhn tets each."""
-    from ..mesh.tetmesh import signed_volumes
+    from ...mesh.tetmesh import signed_volumes
 
     g = np.linspace(lo, hi, n + 1)
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -182,7 +182,7 @@ def _kuhn_grid(n: int, lo=-1.0, hi=1.0):
 
 def _grid_cases():
     """Synthetic cases for ``tiny``: a twist animation and an ABC flow on a 5^3 Kuhn grid."""
-    from ..mesh.tetmesh import TetMesh
+    from ...mesh.tetmesh import TetMesh
 
     pts, tets = _kuhn_grid(5)
     mesh = TetMesh.from_tets(pts, tets, np.zeros(len(tets), dtype=np.int64))
@@ -201,8 +201,8 @@ def _grid_cases():
 
 def _scene_case(name: str, progress: bool) -> _Case:
     """The tet mesh of a shipped scene (built or loaded from the build cache) and its field."""
-    from ..pipeline.animate import build_scene_mesh
-    from ..pipeline.scene import load_scene_script
+    from ..animate import build_scene_mesh
+    from ..scene import load_scene_script
 
     path = _ANIMATIONS / f"{name}.py"
     if not path.exists():
@@ -252,7 +252,7 @@ def _label(setting):
 
 
 def _dets(points, tets):
-    from ..exact.predicates import orient_tets
+    from ...exact.predicates import orient_tets
 
     signs, det, _ = orient_tets(points, tets)
     return signs, det
@@ -402,7 +402,7 @@ def _animate(field, p0, times, setting, method="rk4", tets=None, det0=None, chec
                 n_bad = len(bad)
             out["min_ratio"] = min(out["min_ratio"], min_ratio)
             if not ok and out["first"] is None:
-                from ..exact.validate import first_zero_volume_time
+                from ...exact.validate import first_zero_volume_time
 
                 s, _ = first_zero_volume_time(prev, p, tets[bad])
                 out["first"] = (i, a + s * (b - a) if math.isfinite(s) else math.nan, n_bad)
@@ -482,7 +482,7 @@ def _animation_rows(case: _Case, cfg, progress) -> list:
 
 # ================================================================================== inversion
 def _inversion_rows(case: _Case, scales, fine_cfl, progress) -> list:
-    from ..exact.validate import validate
+    from ...exact.validate import validate
 
     rows = []
     if case.mesh is None:

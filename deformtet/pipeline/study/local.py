@@ -31,15 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..accel.kdtree import KdTree
-from ..accel.tetwalk import WalkOptions, intersect
-from ..accel.tiles import tile_order
-from ..mesh import build as _build
-from ..mesh.surfaces import InputError, data_path
-from ..pipeline.scene import Scene, required_domain
-from ..render.camera import Camera
-from ..render.colormap import DEFAULT_COST_VMAX, cost_to_rgb
-from ..render.driver import render
+from ...accel.kdtree import KdTree
+from ...accel.tetwalk import WalkOptions, intersect
+from ...accel.tiles import tile_order
+from ...mesh import build as _build
+from ...mesh.surfaces import InputError, data_path
+from ..scene import Scene, required_domain
+from ...renderer.camera import Camera
+from ...renderer.colormap import DEFAULT_COST_VMAX, cost_to_rgb
+from ...renderer.driver import render
 from .common import StudyResult, check_level, median_seconds, savefig
 
 #: A ray is "far" from the model when the segment from the eye to its hit in the stadium-only
@@ -87,7 +87,7 @@ def _stadium_module():
     """``animations/teapot_in_stadium.py`` as a module (loaded once)."""
     global _ANIMATION
     if _ANIMATION is None:
-        path = Path(__file__).resolve().parents[2] / "animations" / "teapot_in_stadium.py"
+        path = Path(__file__).resolve().parents[3] / "animations" / "teapot_in_stadium.py"
         if not path.exists():
             raise FileNotFoundError(
                 f"the local-complexity study needs the scene script animations/{path.name} of "

@@ -22,9 +22,9 @@ _TITLES = {
 
 def _load(name):
     try:
-        return importlib.import_module(f"deformtet.study.{name}")
+        return importlib.import_module(f"deformtet.pipeline.study.{name}")
     except ModuleNotFoundError as exc:
-        if exc.name == f"deformtet.study.{name}":
+        if exc.name == f"deformtet.pipeline.study.{name}":
             return None
         raise
 

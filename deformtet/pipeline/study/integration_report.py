@@ -1,6 +1,6 @@
 """What the time integration part writes from its tables: the two plots and the REPORT.md notes.
 
-:mod:`deformtet.study.integration` measures (tables ``rk4``, ``inversion``, ``split`` and
+:mod:`deformtet.pipeline.study.integration` measures (tables ``rk4``, ``inversion``, ``split`` and
 ``equal_cost``, documented there); :func:`plots` draws them and :func:`notes` states what they
 show, one helper per kind of finding.  The notes quote the numbers of the run that wrote them.
 """

@@ -185,7 +185,7 @@ def compare_with_oracle(points, faces, origins, directions, t, face, *, precisio
     -------
     Comparison
     """
-    from ..accel.bruteforce import brute_force_intersect
+    from ...accel.bruteforce import brute_force_intersect
 
     tol = TOLERANCES[precision]
     P = np.asarray(points, dtype=np.float64)
@@ -317,7 +317,7 @@ def kuhn_scene(n: int = 6):
     vertices), label 1 inside the box [2, 4]^3 and label 2 where ``x - y > n / 2``: the box
     surface (axis-aligned) and the slanted wall ``x - y = n / 2`` are constrained, and every
     vertex, edge and face lies on exactly representable coordinates."""
-    from ..mesh.tetmesh import TetMesh
+    from ...mesh.tetmesh import TetMesh
 
     pts, tets = kuhn_lattice(n)
     cen = pts[tets].mean(axis=1)
@@ -357,7 +357,7 @@ def sphere_scene(subdiv: int = 2, half: float = 2.0):
     import tetgen
     import trimesh
 
-    from ..mesh.tetmesh import TetMesh
+    from ...mesh.tetmesh import TetMesh
 
     s = trimesh.creation.icosphere(subdivisions=subdiv, radius=1.0)
     box = trimesh.creation.box(bounds=[[-half] * 3, [half] * 3])
@@ -372,7 +372,7 @@ def sphere_scene(subdiv: int = 2, half: float = 2.0):
 
 def transformed(mesh, scale=1.0, offset=0.0):
     """The same topology over ``points * scale + offset`` (also its rest positions)."""
-    from ..mesh.tetmesh import TetMesh
+    from ...mesh.tetmesh import TetMesh
 
     p = mesh.points * scale + np.asarray(offset, dtype=np.float64)
     return TetMesh(p, mesh.tets, mesh.neighbors, mesh.constrained, mesh.labels,
@@ -519,8 +519,8 @@ class Case:
 
 def _trace(case, precision, fallback):
     """(t, face, counters) of the case's rays."""
-    from ..accel.tetwalk import WalkOptions, intersect
-    from ..render.driver import render
+    from ...accel.tetwalk import WalkOptions, intersect
+    from ...renderer.driver import render
 
     options = WalkOptions(fallback=fallback)
     if case.camera is None:
@@ -553,7 +553,7 @@ def measure_case(case, precision) -> dict:
     raw walk in ``precision``; ``retried``, ``precision_used`` and ``wrong_after_fallback`` those
     of the default pipeline (float32 falls back to float64 where it must).
     """
-    from ..accel.bruteforce import brute_force_intersect
+    from ...accel.bruteforce import brute_force_intersect
 
     t_start = time.perf_counter()
     o, d = _rays(case)
@@ -619,7 +619,7 @@ def _twist_to_inversion(mesh, variant=0):
     points, the first invalid points, the time of the last valid frame, the frame step."""
     import fields
 
-    from ..exact.validate import validate
+    from ...exact.validate import validate
 
     axis, center = TWISTS[variant]
     fld = fields.Twist(axis=axis, center=center, radius=1.8, strength=1.0)
@@ -653,8 +653,8 @@ def sliver_cases(mesh, rng, n_rays, ratios=(1e-6, 1e-9)) -> list:
     first sliver is a matter of its coordinates), if there is one.  Rays are aimed through the 8
     flattest tets.
     """
-    from ..accel.tetwalk import check_float32
-    from ..exact.validate import first_zero_volume_time, validate
+    from ...accel.tetwalk import check_float32
+    from ...exact.validate import first_zero_volume_time, validate
 
     p, q, t, dt = _twist_to_inversion(mesh)
     s_star, _ = first_zero_volume_time(p, q, mesh.tets)
@@ -703,10 +703,10 @@ def _inversion_rows(mesh, level, rng, progress) -> tuple:
     the first inversion."""
     import fields
 
-    from ..exact.validate import validate
-    from ..pipeline.policy import InvertedMeshError, advance_frame
-    from ..render.camera import Camera
-    from ..render.driver import render
+    from ...exact.validate import validate
+    from ..policy import InvertedMeshError, advance_frame
+    from ...renderer.camera import Camera
+    from ...renderer.driver import render
 
     def field_of(s):
         return fields.Twist(axis=(0, 0, 1), center=(0, 0, 0), radius=1.8, strength=s)
@@ -767,7 +767,7 @@ def _inversion_rows(mesh, level, rng, progress) -> tuple:
 
 def build_cases(level: str, rng=None) -> list:
     """The ray cases a-e (case f runs through the frame validation, see ``run``)."""
-    from ..render.camera import Camera
+    from ...renderer.camera import Camera
 
     check_level(level)
     rng = np.random.default_rng(2024) if rng is None else rng
