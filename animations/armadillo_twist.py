@@ -25,12 +25,10 @@ def scene() -> dt.Scene:
         frames=100, t0=0.0, t1=1.0,
         width=512, height=512, fov_deg=45.0,
         # TetGen's radius-edge bound 4.0 with no dihedral bound instead of the default 6.0 / 8
-        # degrees: the twist strains each tet only slightly, and this mesh keeps a minimum
-        # volume ratio of 0.68 over the 100 frames (the default mesh 0.78) with 194,287 tets
-        # instead of 246,038 in this scene's domain, and 28 instead of 30 tets per hit ray in
-        # bench_walk.py's (docs/walk.md); the other shipped deformations invert tets of a
-        # 4.0 / 0 mesh.  The default box_cell (1/8): box_cell 0.25 saves 2 of 22 tets per ray
-        # but its mesh with the bound 2.0 fell to a minimum volume ratio of 0.26
+        # degrees: the twist strains each tet only slightly, so this coarser mesh (fewer tets,
+        # fewer tets per ray) stays valid over the 100 frames, while the other shipped
+        # deformations invert tets of a 4.0 / 0 mesh; the default box_cell (1/8), since coarser
+        # box cells lowered the minimum volume ratio too far (docs/tuning.md, docs/perf-log.md)
         build={"backend": "auto", "minratio": 4.0, "mindihedral": 0.0},
         reversible_tolerance=1e-6,
         check_frames=3, check_size=40,

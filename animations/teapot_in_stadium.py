@@ -62,8 +62,9 @@ def stadium_solid(radius=50.0, ring_width=12.0, ring_height=10.0, floor=1.0, sec
     and TetGen (``-Y``) puts no Steiner point on a constrained face, so one floor triangle 50
     units long stays one tet face however small the model's triangles above it are. Tets then
     fan out from the model's feet across the whole floor (the flattest had a scaled Jacobian of
-    3e-9), and rays crossing the stadium far from the model paid for them: 2.0-3.2x the tets of
-    the stadium alone, against 0.9-1.2x with the graded floor (``deformtet.pipeline.study.local``).
+    3e-9), and rays crossing the stadium far from the model paid for them: several times the
+    tets of the stadium alone, where the graded floor keeps them close to it (the trade-off
+    study's ``local`` part, ``deformtet.pipeline.study.local``; ``docs/results.md``).
 
     Returns
     -------

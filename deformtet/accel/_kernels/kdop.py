@@ -122,7 +122,7 @@ def _kdop_miss(dx, dy, dz, AB):
     hundredth of that, so such a ray is never culled.  A slab skipped as near-parallel only
     enlarges the bound.  An exactly parallel slab (n . d == 0, which a computed 0 proves for
     sums of two floats, and for three when the first sum is exact) is a plain inside test.
-    Cost: the 13 divisions bound it (about 20 ns per ray that is not culled).
+    Cost: its 13 divisions dominate it.
     """
     te = 0.0
     tx = np.inf
