@@ -8,7 +8,7 @@ the order data flows through them (``docs/architecture.md``):
 - ``fields`` (a package of its own): divergence-free deformation fields and their advection;
 - ``exact``: exact predicates and the per-frame validity proof (``validate``);
 - ``accel``: ray tracers behind one interface (``TetWalk``, ``KdTree``, ``EmbreeBVH``,
-  ``BruteForce``);
+  ``WarpBVH``, ``BruteForce``);
 - ``render``: the camera and the one render driver for every accelerator;
 - ``pipeline``: scene scripts, the frame loop, the inversion policy, checks, CLI, viewer.
 """
@@ -27,6 +27,7 @@ from .accel.base import Accelerator, Hits, TraversalCounters  # noqa: E402
 from .accel.bruteforce import BruteForce  # noqa: E402
 from .accel.embree import EmbreeBVH, has_embree  # noqa: E402
 from .accel.kdtree import KdTree  # noqa: E402
+from .accel.warp import WarpBVH, has_warp  # noqa: E402
 from .accel.tetwalk import (TetWalk, TraceResult, WalkOptions, check_float32,  # noqa: E402
                             intersect, locate)
 from .renderer.camera import Camera  # noqa: E402
@@ -46,7 +47,8 @@ __all__ = [
     "ValidationReport", "Validator", "first_zero_volume_time", "validate",
     # accel
     "Accelerator", "Hits", "TraversalCounters", "BruteForce", "EmbreeBVH", "has_embree",
-    "KdTree", "TetWalk", "TraceResult", "WalkOptions", "check_float32", "intersect", "locate",
+    "KdTree", "WarpBVH", "has_warp", "TetWalk", "TraceResult", "WalkOptions", "check_float32",
+    "intersect", "locate",
     # render
     "Camera", "DEFAULT_COST_VMAX", "cost_to_rgb", "PointLight", "RenderResult", "render",
     # pipeline

@@ -31,7 +31,8 @@ REPORT_FRAME_KEYS = ("frame", "t", "deform_s", "deform_steps", "validate_s", "te
                      "agreement", "agreement_embree", "n_inverted", "n_degenerate",
                      "min_volume_ratio", "min_scaled_jacobian", "lost_rays", "step_cap_hits",
                      "tets_per_ray", "kd_nodes_per_ray", "rebuilds", "tet_primary_s",
-                     "tet_shadow_s", "kdop_culled", "coverage_culled")
+                     "tet_shadow_s", "kdop_culled", "coverage_culled", "surface_deform_s",
+                     "warp_update_s", "warp_render_s", "agreement_warp", "warp_fresh_render_s")
 _STATE = "state.npz"
 
 
@@ -82,7 +83,7 @@ def agreement(a: np.ndarray, b: np.ndarray) -> float:
     return float((a == b).mean()) if a.size else 1.0
 
 
-def _resume(out: Path, scene, mesh, domain, times, precision):
+def _resume(out: Path, scene, mesh, domain, times, precision, ropts):
     """(start frame, points at it, finished records) from a previous run's report and state in
     ``out``, when they belong to this scene, mesh and options; else a fresh start."""
     report_path = out / "report.json"
@@ -92,7 +93,7 @@ def _resume(out: Path, scene, mesh, domain, times, precision):
             old_report = json.loads(report_path.read_text())
             same = (old_report.get("mesh", {}).get("cache_key") == mesh.stats.get("cache_key")
                     and old_report.get("options") == build_report(
-                        scene, mesh, domain, [], len(times), precision)["options"])
+                        scene, mesh, domain, [], len(times), precision, **ropts)["options"])
             if same:
                 old = {r["frame"]: r for r in old_report.get("frames", [])
                        if r["frame"] < len(times) and r["t"] == float(times[r["frame"]])}
@@ -112,18 +113,79 @@ def _resume(out: Path, scene, mesh, domain, times, precision):
     return start_frame, points, records
 
 
-class _Methods:
-    """The accelerators an animation renders every frame with, on equal terms: the tet walk,
-    and as baselines a kd-tree rebuilt per frame and Embree (rebuilt per frame)."""
+#: The baselines an animation can time beside the tets (``--baselines``), with their report
+#: keys: (update time, render time, agreement).
+BASELINES = {"kd": ("kd_build_s", "kd_render_s", "agreement"),
+             "embree": ("embree_build_s", "embree_render_s", "agreement_embree"),
+             "warp": ("warp_update_s", "warp_render_s", "agreement_warp")}
+#: Every this many frames the Warp baseline also renders through a tree built from scratch on
+#: the frame's points (``warp_fresh_render_s``): how much the refit tree has decayed.
+WARP_FRESH_EVERY = 10
 
-    def __init__(self, mesh, precision, baselines, have_embree):
-        from ..accel.embree import EmbreeBVH
+
+def choose_baselines(baselines, embree=None) -> list:
+    """The baselines an animation runs: ``True`` every installed one (the kd-tree always,
+    Embree and Warp when their extras are installed), ``False`` none, or a list / comma-separated
+    string of ``BASELINES`` names (each must be installed).  ``embree`` forces Embree in
+    (True) or out (False).
+
+    Raises
+    ------
+    InputError
+        An unknown name, or a baseline whose extra is not installed.
+    """
+    from ..accel.embree import has_embree
+    from ..accel.warp import has_warp
+
+    have = {"kd": True, "embree": has_embree(), "warp": has_warp()}
+    extra = {"embree": "embree", "warp": "warp"}
+    if baselines is True:
+        names = [k for k in BASELINES if have[k]]
+    elif baselines is False or baselines is None:
+        names = []
+    else:
+        names = ([x.strip() for x in baselines.split(",") if x.strip()]
+                 if isinstance(baselines, str) else list(baselines))
+        bad = [x for x in names if x not in BASELINES]
+        if bad:
+            raise InputError(f"unknown baseline(s) {bad}; choose from {list(BASELINES)}")
+    if embree is False:
+        names = [x for x in names if x != "embree"]
+    elif embree and "embree" not in names and names is not None:
+        names.append("embree")
+    missing = [x for x in names if not have[x]]
+    if missing:
+        x = missing[0]
+        raise InputError(f"baseline {x!r} needs the {extra[x]} extra: "
+                         f"pip install 'deformtet[{extra[x]}]'")
+    return [k for k in BASELINES if k in names]
+
+
+def _make_baseline(name, mesh):
+    if name == "kd":
         from ..accel.kdtree import KdTree
+
+        return KdTree(mesh)
+    if name == "embree":
+        from ..accel.embree import EmbreeBVH
+
+        return EmbreeBVH(mesh)
+    from ..accel.warp import WarpBVH
+
+    return WarpBVH(mesh)
+
+
+class _Methods:
+    """The accelerators an animation renders every frame with, on equal terms (one render
+    driver, the same rays, culls and shading): the tet walk and the chosen baselines, a kd-tree
+    rebuilt per frame (the seed paper's), Embree rebuilt per frame and Warp's BVH refit per
+    frame (what a user picks today for deforming meshes)."""
+
+    def __init__(self, mesh, precision, baselines):
         from ..accel.tetwalk import TetWalk
 
         self.walk = TetWalk(mesh, precision=precision)
-        self.kd = KdTree(mesh) if baselines else None
-        self.embree = EmbreeBVH(mesh) if baselines and have_embree else None
+        self.baselines = {name: _make_baseline(name, mesh) for name in baselines}
 
     def render_frame(self, cur, cam, light, rec, frames_dir, i, cost_images, kd_frames):
         """Render frame i by every method, fill rec, write the frames; returns the walk's
@@ -141,31 +203,33 @@ class _Methods:
         write_png(frames_dir / f"tet_{i:04d}.png", res.image)
         if cost_images and res.cost is not None:
             write_png(frames_dir / f"cost_tet_{i:04d}.png", res.cost)
-        rec.update(kd_build_s=None, kd_render_s=None, embree_build_s=None, embree_render_s=None,
-                   agreement=None, agreement_embree=None, kd_nodes_per_ray=None)
-        if self.kd is not None:
-            self.kd.update(cur)  # the seed paper's baseline: a full rebuild every frame
-            kres = render(cur, cam, light=light, accelerator=self.kd, cost_image=cost_images)
-            rec.update(kd_build_s=self.kd.timings["update"], kd_render_s=kres.seconds,
-                       agreement=agreement(res.face, kres.face),
-                       kd_nodes_per_ray=float(np.mean(kres.steps)))
-            if kd_frames:
-                write_png(frames_dir / f"kd_{i:04d}.png", kres.image)
-            if cost_images and kres.cost is not None:
-                write_png(frames_dir / f"cost_kd_{i:04d}.png", kres.cost)
-        if self.embree is not None:
-            self.embree.update(cur)
-            eres = render(cur, cam, light=light, accelerator=self.embree)
-            rec.update(embree_build_s=self.embree.timings["update"],
-                       embree_render_s=eres.seconds,
-                       agreement_embree=agreement(res.face, eres.face))
+        for keys in BASELINES.values():
+            rec.update(dict.fromkeys(keys))
+        rec.update(kd_nodes_per_ray=None, warp_fresh_render_s=None)
+        for name, acc in self.baselines.items():
+            upd, ren, agr = BASELINES[name]
+            acc.update(cur)  # kd-tree and Embree: a rebuild; Warp: a refit
+            bres = render(cur, cam, light=light, accelerator=acc,
+                          cost_image=cost_images and name == "kd")
+            rec.update({upd: acc.timings["update"], ren: bres.seconds,
+                        agr: agreement(res.face, bres.face)})
+            if name == "kd":
+                rec["kd_nodes_per_ray"] = float(np.mean(bres.steps))
+                if kd_frames:
+                    write_png(frames_dir / f"kd_{i:04d}.png", bres.image)
+                if cost_images and bres.cost is not None:
+                    write_png(frames_dir / f"cost_kd_{i:04d}.png", bres.cost)
+            if name == "warp" and i % WARP_FRESH_EVERY == 0:
+                fresh = _make_baseline("warp", cur)
+                rec["warp_fresh_render_s"] = render(cur, cam, light=light,
+                                                    accelerator=fresh).seconds
         return res
 
     def warm_up(self, mesh, scene, times):
         """Compile every kernel a frame uses before any is timed: a render at the frames' size
         (the walk's kernels are specialised on it: camera rays are traced in the eye's frame
         only when there are enough of them), the validation, one short advection of a copy of
-        the points, and each baseline's build and render."""
+        the points, and each baseline's update and render."""
         import fields
 
         from ..exact.validate import validate
@@ -180,14 +244,29 @@ class _Methods:
             fields.advect(scene.field, np.array(mesh.points, copy=True), t, t + dt,
                           return_info=True)
         cam = scene.camera_at(t, 8, 8)
-        for acc in (self.kd, self.embree):
-            if acc is not None:
-                acc.update(mesh)
-                render(mesh, cam, light=scene.light_at(t), accelerator=acc)
+        for acc in self.baselines.values():
+            acc.update(mesh)
+            render(mesh, cam, light=scene.light_at(t), accelerator=acc)
 
 
-def _advance(i, times, cur, pol, scene, rec):
-    """Frame i's mesh (validated under the inversion policy) and its validation report."""
+def _surface_deform_seconds(scene, prev, t0, t1) -> float:
+    """Seconds to advect the surface vertices of ``prev`` alone from t0 to t1: what a baseline
+    that deforms only its triangles pays for the frame's deformation (the tets advect every
+    vertex).  The baselines render the tets' positions, so the result is only timed."""
+    import fields
+
+    surf = prev.topology_cache("surface_vertices",
+                               lambda m: np.unique(np.asarray(m.surface_faces).reshape(-1)))
+    p = np.array(prev.points[surf], copy=True)
+    t_start = time.perf_counter()
+    fields.advect(scene.field, p, t0, t1)
+    return time.perf_counter() - t_start
+
+
+def _advance(i, times, cur, pol, scene, rec, with_surface=False):
+    """Frame i's mesh, validated under the inversion policy; rec gets the deformation and
+    validation keys (with_surface: also ``surface_deform_s``, the baselines' deformation)."""
+    rec["surface_deform_s"] = 0.0 if with_surface else None
     if i == 0:
         from ..exact.validate import validate
 
@@ -198,11 +277,15 @@ def _advance(i, times, cur, pol, scene, rec):
         rec.update(deform_s=0.0, deform_steps=0, rebuilds=0)
     else:
         deform = {}
+        prev = cur
         step = pol.advance(cur, advect_frame_fn(scene, deform), float(times[i - 1]),
                            float(times[i]), frame=i, field=scene.field)
         rep, cur = step.report, step.mesh
         rec.update(deform_s=deform.get("s", 0.0), deform_steps=deform.get("steps", 0),
                    rebuilds=pol.n_rebuilds)
+        if with_surface:
+            rec["surface_deform_s"] = _surface_deform_seconds(scene, prev, float(times[i - 1]),
+                                                              float(times[i]))
     rec.update(validate_s=rep.seconds, n_inverted=rep.n_inverted,
                n_degenerate=rep.n_degenerate, min_volume_ratio=rep.min_volume_ratio,
                min_scaled_jacobian=rep.min_scaled_jacobian)
@@ -210,10 +293,10 @@ def _advance(i, times, cur, pol, scene, rec):
 
 
 def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = None,
-            baselines: bool = True, embree: bool | None = None, policy: str | None = None,
+            baselines=True, embree: bool | None = None, policy: str | None = None,
             cost_images: bool = False, kd_frames: bool = False, precision: str = "float64",
-            progress: bool = True, gif: bool = True,
-            stop_after: int | None = None) -> AnimationResult:
+            progress: bool = True, gif: bool = True, stop_after: int | None = None,
+            threads: int | None = None) -> AnimationResult:
     """Run the scene's animation, writing frames, report.json and plots into ``out``.
 
     Parameters
@@ -223,10 +306,14 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         Output folder (created). Finished frames found there are kept, not redone.
     frames, size : int, optional
         Override the scene's frame count and (square) image size.
-    baselines : bool
-        Also render every frame by a per-frame kd-tree rebuild (and Embree, when installed).
+    baselines : bool, str or list of str
+        Also render every frame through the same driver by the baselines: True (default) every
+        installed one of ``BASELINES`` (the kd-tree rebuilt per frame; Embree rebuilt per frame
+        and Warp's BVH refit per frame when their extras are installed), False none, or names
+        (``"kd,embree,warp"`` or a list).  Each baseline's frame time adds the advection of the
+        surface vertices alone (``surface_deform_s``) to its update and render.
     embree : bool, optional
-        Force Embree on/off (default: when installed and ``baselines``).
+        Force Embree in or out of the baselines.
     policy : {"stop", "substep", "rebuild"}, optional
         Inversion policy (default: the scene's).
     cost_images : bool
@@ -241,22 +328,34 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         Write animation.gif (and .mp4) at the end.
     stop_after : int, optional
         Render at most this many new frames in this call (a later call continues).
+    threads : int, optional
+        numba threads for the run (default: numba's setting, the cores).  Warp's CPU queries
+        run on one thread whatever this says, and Embree's build uses its own (TBB) threads:
+        for one-thread comparisons pin the process too (``taskset -c 0``).
 
     Returns
     -------
     AnimationResult
     """
-    from ..accel.embree import has_embree
+    import numba
 
     scene = scene.reduced(frames=frames, size=size)
     times = scene.times()
     out = Path(out)
     frames_dir = out / "frames"
-    have_embree = False
-    if baselines and embree is not False:
-        have_embree = has_embree()
-        if embree and not have_embree:
-            raise InputError("embree=True needs the embree extra: pip install 'deformtet[embree]'")
+    names = choose_baselines(baselines, embree)
+    if threads is not None:
+        if int(threads) < 1 or int(threads) > numba.config.NUMBA_NUM_THREADS:
+            raise InputError(f"threads must be in 1..{numba.config.NUMBA_NUM_THREADS} (the "
+                             f"cores numba was started with), got {threads}")
+        old_threads = numba.get_num_threads()
+        numba.set_num_threads(int(threads))
+        try:
+            return animate(scene, out, baselines=names, policy=policy, cost_images=cost_images,
+                           kd_frames=kd_frames, precision=precision, progress=progress,
+                           gif=gif, stop_after=stop_after)
+        finally:
+            numba.set_num_threads(old_threads)
 
     # ---- everything that can fail on bad input happens before any file is written
     mesh, domain = build_scene_mesh(scene, progress=progress)
@@ -264,9 +363,10 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     pol = inversion_policy(scene, policy)
     frames_dir.mkdir(parents=True, exist_ok=True)
 
-    start_frame, points, records = _resume(out, scene, mesh, domain, times, precision)
+    ropts = {"baselines": names, "threads": numba.get_num_threads()}
+    start_frame, points, records = _resume(out, scene, mesh, domain, times, precision, ropts)
     cur = mesh.with_points(points)
-    methods = _Methods(cur, precision, baselines, have_embree)
+    methods = _Methods(cur, precision, names)
     methods.warm_up(cur, scene, times)  # numba compilation is excluded from the timings
     rendered = []
     bar = None
@@ -282,7 +382,7 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
             break
         t = float(times[i])
         rec = {"frame": i, "t": t}
-        cur = _advance(i, times, cur, pol, scene, rec)
+        cur = _advance(i, times, cur, pol, scene, rec, with_surface=bool(names))
         methods.render_frame(cur, scene.camera_at(t), scene.light_at(t), rec, frames_dir, i,
                              cost_images, kd_frames)
         records.append(rec)
@@ -290,12 +390,12 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
         # state first, then the report that names the frame finished
         save_state(out / _STATE, cur.points, i + 1)
         write_json(out / "report.json",
-                   build_report(scene, mesh, domain, records, len(times), precision))
+                   build_report(scene, mesh, domain, records, len(times), precision, **ropts))
         if bar is not None:
             bar.set_postfix(_postfix(rec))
     if bar is not None:
         bar.close()
-    report = build_report(scene, mesh, domain, records, len(times), precision)
+    report = build_report(scene, mesh, domain, records, len(times), precision, **ropts)
     write_json(out / "report.json", report)
     if rendered or not (out / "times.png").exists():
         plot_times(report, out / "times.png")
@@ -305,11 +405,13 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
 
 
 def _postfix(rec) -> dict:
-    """The progress bar's per-frame times (ms) of the tets and the kd-tree."""
-    tet = 1e3 * (rec["deform_s"] + rec["validate_s"] + rec["tet_render_s"])
-    kd = ("-" if rec["kd_build_s"] is None
-          else f"{1e3 * (rec['kd_build_s'] + rec['kd_render_s']):.0f}")
-    return {"tet_ms": f"{tet:.0f}", "kd_ms": kd}
+    """The progress bar's per-frame times (ms) of the tets and the baselines."""
+    out = {"tet_ms": f"{1e3 * (rec['deform_s'] + rec['validate_s'] + rec['tet_render_s']):.0f}"}
+    for name, (upd, ren, _) in BASELINES.items():
+        if rec.get(upd) is not None:
+            ms = 1e3 * ((rec.get("surface_deform_s") or 0.0) + rec[upd] + rec[ren])
+            out[f"{name}_ms"] = f"{ms:.0f}"
+    return out
 
 
 def inversion_policy(scene, policy: str | None = None):
@@ -367,13 +469,16 @@ def run_script(scene_fn, argv=None) -> int:
     ap.add_argument("--size", type=int, default=None, help=f"default {sc.width}")
     ap.add_argument("--out", default=f"out/{sc.name}")
     ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument("--baselines", metavar="NAMES", help="e.g. kd,embree,warp")
+    ap.add_argument("--threads", type=int)
     ap.add_argument("--policy", choices=["stop", "substep", "rebuild"])
     ap.add_argument("--cost", action="store_true")
     ap.add_argument("--precision", default="float64", choices=["float64", "float32"])
     args = ap.parse_args(argv)
     res = animate(sc, args.out, frames=args.frames, size=args.size,
-                  baselines=not args.no_baselines, policy=args.policy, cost_images=args.cost,
-                  precision=args.precision)
+                  baselines=False if args.no_baselines else (args.baselines or True),
+                  policy=args.policy, cost_images=args.cost, precision=args.precision,
+                  threads=args.threads)
     print_table(res.report)
     print(f"outputs in {res.out}/ (frames/, animation.gif, report.json, times.png)")
     return 0

@@ -36,9 +36,10 @@ def _cmd_animate(args) -> int:
     from .scene import load_scene_script
 
     scene = load_scene_script(args.script)
+    baselines = False if args.no_baselines else (args.baselines or True)
     res = animate(scene, args.out or f"out/{scene.name}", frames=args.frames, size=args.size,
-                  baselines=not args.no_baselines, policy=args.policy,
-                  cost_images=args.cost, kd_frames=args.kd_frames, precision=args.precision)
+                  baselines=baselines, policy=args.policy, cost_images=args.cost,
+                  kd_frames=args.kd_frames, precision=args.precision, threads=args.threads)
     print_table(res.report)
     print(f"outputs in {res.out}/ (frames/, animation.gif, report.json, times.png)")
     return 0
@@ -151,12 +152,17 @@ def main(argv=None) -> int:
     b.set_defaults(func=_cmd_build)
 
     a = sub.add_parser("animate", help="run a scene script: build once, deform, validate, "
-                                       "render every frame; compare with kd-tree and Embree")
+                                       "render every frame; compare with the baselines")
     a.add_argument("script", help="an animation script, e.g. animations/armadillo_twist.py")
     a.add_argument("--frames", type=int, help="override the scene's frame count")
     a.add_argument("--size", type=int, help="override the image size (square)")
     a.add_argument("--out", help="output folder (default out/<scene name>)")
-    a.add_argument("--no-baselines", action="store_true", help="skip the kd-tree and Embree")
+    a.add_argument("--no-baselines", action="store_true",
+                   help="skip the baselines (kd-tree, Embree, Warp)")
+    a.add_argument("--baselines", metavar="NAMES",
+                   help="comma-separated baselines to time beside the tets: kd,embree,warp "
+                        "(default: every installed one)")
+    a.add_argument("--threads", type=int, help="numba threads (default: all cores)")
     a.add_argument("--policy", choices=["stop", "substep", "rebuild"])
     a.add_argument("--cost", action="store_true", help="write cost (tets/nodes visited) images")
     a.add_argument("--kd-frames", action="store_true", help="write the kd-tree's images too")

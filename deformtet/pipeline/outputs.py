@@ -41,18 +41,54 @@ def save_state(path: Path, points, next_frame: int) -> None:
     os.replace(tmp, path)
 
 
-def build_report(scene, mesh, domain, records, n_frames, precision) -> dict:
-    def total(key):
-        vals = [r.get(key) for r in records]
-        if any(v is None for v in vals) or not vals:
-            return None
-        return float(sum(vals))
+#: The baselines a report may hold: (name in the tables, update, render, agreement keys).
+REPORT_BASELINES = {"kd": ("kd-tree", "kd_build_s", "kd_render_s", "agreement"),
+                    "embree": ("Embree", "embree_build_s", "embree_render_s",
+                               "agreement_embree"),
+                    "warp": ("Warp refit", "warp_update_s", "warp_render_s", "agreement_warp")}
 
+
+def _total(records, keys):
+    """The sum over the records of the keys' values, None when one is missing."""
+    vals = [sum(r.get(k) or 0.0 for k in keys) for r in records
+            if all(r.get(k) is not None for k in keys)]
+    return float(sum(vals)) if vals and len(vals) == len(records) else None
+
+
+def build_report(scene, mesh, domain, records, n_frames, precision, *, baselines=(),
+                 threads=None) -> dict:
+    """The content of report.json: options, mesh statistics, per-frame records and totals.
+
+    Every method's total is its whole per-frame cost: the tets deform every vertex, validate and
+    render; a baseline deforms the surface vertices alone (``surface_deform_s``), then updates
+    (kd-tree and Embree: a rebuild; Warp: a refit) and renders through the same driver.
+    """
     tet_total = sum(r["deform_s"] + r["validate_s"] + r["tet_render_s"] for r in records)
-    kd = total("kd_build_s")
-    kd = None if kd is None else kd + total("kd_render_s")
-    em = total("embree_build_s")
-    em = None if em is None else em + total("embree_render_s")
+    build_s = float(mesh.stats.get("build_seconds", 0.0))
+    totals = {"build_s": build_s, "build_cached": bool(mesh.stats.get("cache_hit", False)),
+              "tet_total_s": tet_total}
+    best = None
+    for name, (_, upd, ren, agr) in REPORT_BASELINES.items():
+        tot = _total(records, ("surface_deform_s", upd, ren)) if name in baselines else None
+        totals[f"{name}_total_s"] = tot
+        totals[f"{name}_over_tet"] = (None if tot is None or tet_total == 0
+                                      else tot / tet_total)
+        agrees = [r.get(agr) for r in records]
+        totals[f"min_{agr}"] = (None if not records or any(a is None for a in agrees)
+                                else float(min(agrees)))
+        if tot is not None and (best is None or tot < best[1]):
+            best = (name, tot)
+    totals["best_baseline"] = None if best is None else best[0]
+    totals["tet_over_best_baseline"] = (None if best is None or best[1] == 0
+                                        else tet_total / best[1])
+    totals["kd_over_tet_with_build"] = (None if totals["kd_total_s"] is None else
+                                        totals["kd_total_s"] / (tet_total + build_s))
+    totals.update({
+        "lost_rays": int(sum(r["lost_rays"] for r in records)),
+        "step_cap_hits": int(sum(r["step_cap_hits"] for r in records)),
+        "n_inverted": int(sum(r["n_inverted"] for r in records)),
+        "rebuilds": int(records[-1].get("rebuilds", 0)) if records else 0,
+    })
     stats = {k: v for k, v in mesh.stats.items() if k not in ("relabelled_for_manifold",)}
     return {
         "scene": scene.name,
@@ -61,28 +97,12 @@ def build_report(scene, mesh, domain, records, n_frames, precision) -> dict:
         "options": {"width": scene.width, "height": scene.height, "frames": n_frames,
                     "t0": scene.t0, "t1": scene.t1, "precision": precision,
                     "policy": scene.policy, "build": scene.build, "padding": scene.padding,
-                    "field": repr(scene.field)},
+                    "field": repr(scene.field), "baselines": list(baselines),
+                    "threads": threads},
         "domain": np.asarray(domain).tolist(),
         "mesh": stats,
         "frames": records,
-        "totals": {
-            "build_s": float(mesh.stats.get("build_seconds", 0.0)),
-            "build_cached": bool(mesh.stats.get("cache_hit", False)),
-            "tet_total_s": tet_total,
-            "kd_total_s": kd,
-            "embree_total_s": em,
-            "kd_over_tet": None if kd is None or tet_total == 0 else kd / tet_total,
-            "embree_over_tet": None if em is None or tet_total == 0 else em / tet_total,
-            "kd_over_tet_with_build": (None if kd is None else
-                                       kd / (tet_total + mesh.stats.get("build_seconds", 0.0))),
-            "lost_rays": int(sum(r["lost_rays"] for r in records)),
-            "step_cap_hits": int(sum(r["step_cap_hits"] for r in records)),
-            "n_inverted": int(sum(r["n_inverted"] for r in records)),
-            "min_agreement": (None if not records or any(r["agreement"] is None
-                                                         for r in records)
-                              else float(min(r["agreement"] for r in records))),
-            "rebuilds": int(records[-1].get("rebuilds", 0)) if records else 0,
-        },
+        "totals": totals,
     }
 
 
@@ -97,34 +117,39 @@ def plot_times(report: dict, path: Path) -> None:
     if not fr:
         return
     x = np.array([r["frame"] for r in fr])
-    fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
-    w = 0.28
-    stages = [("deform_s", "deform", "#4c72b0"), ("validate_s", "validate", "#55a868"),
-              ("tet_render_s", "walk render", "#c44e52")]
-    bottom = np.zeros(len(fr))
-    for key, label, color in stages:
-        v = np.array([r[key] for r in fr]) * 1e3
-        ax.bar(x - w, v, w, bottom=bottom, label=f"tets: {label}", color=color)
-        bottom += v
-    for off, (b, r, name, colors) in ((0.0, ("kd_build_s", "kd_render_s", "kd-tree",
-                                             ("#8172b2", "#ccb974"))),
-                                      (w, ("embree_build_s", "embree_render_s", "Embree",
-                                           ("#64b5cd", "#8c8c8c")))):
-        if fr[0].get(b) is None:
-            continue
-        vb = np.array([q[b] for q in fr]) * 1e3
-        vr = np.array([q[r] for q in fr]) * 1e3
-        ax.bar(x + off, vb, w, label=f"{name}: rebuild", color=colors[0])
-        ax.bar(x + off, vr, w, bottom=vb, label=f"{name}: render", color=colors[1])
+    names = [n for n in REPORT_BASELINES if n in report["options"].get("baselines", [])]
+    fig, ax = plt.subplots(figsize=(9, 4), dpi=100)
+    w = 0.8 / (1 + len(names))
+    off0 = -0.4 + w / 2
+    _stack(ax, x + off0, w, fr, [("deform_s", "tets: deform", "#4c72b0"),
+                                 ("validate_s", "tets: validate", "#55a868"),
+                                 ("tet_render_s", "tets: walk render", "#c44e52")])
+    colours = {"kd": ("#8172b2", "#ccb974"), "embree": ("#64b5cd", "#8c8c8c"),
+               "warp": ("#dd8452", "#937860")}
+    for k, name in enumerate(names):
+        label, upd, ren, _ = REPORT_BASELINES[name]
+        c = colours[name]
+        _stack(ax, x + off0 + (k + 1) * w, w, fr,
+               [("surface_deform_s", "baselines: deform the surface" if k == 0 else None,
+                 "#b0b0b0"), (upd, f"{label}: update", c[0]), (ren, f"{label}: render", c[1])])
     ax.set_xlabel("frame")
     ax.set_ylabel("time per frame (ms)")
     ax.set_title(f"{report['scene']}: time to image per frame")
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=3)
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp)
     plt.close(fig)
     os.replace(tmp, path)
+
+
+def _stack(ax, x, w, frames, stages):
+    """One stacked bar per frame: stages (report key, legend label or None, colour)."""
+    bottom = np.zeros(len(frames))
+    for key, label, colour in stages:
+        v = np.array([r.get(key) or 0.0 for r in frames]) * 1e3
+        ax.bar(x, v, w, bottom=bottom, label=label, color=colour)
+        bottom += v
 
 
 def write_movie(frames_dir: Path, out: Path, n_frames: int, fps: int = 20) -> None:
@@ -157,23 +182,31 @@ def print_table(report: dict) -> str:
     """The per-method totals as a text table (also returned)."""
     t = report["totals"]
     n = max(report["frames_done"], 1)
+    opts = report["options"]
     lines = [f"scene {report['scene']}: {report['frames_done']} frames, "
-             f"{report['options']['width']}x{report['options']['height']}, "
-             f"{report['mesh']['n_tets']} tets ({report['mesh'].get('backend')})",
-             f"{'method':<22}{'total s':>10}{'per frame ms':>14}{'vs tets':>10}",
-             f"{'one-time build':<22}{t['build_s']:>10.2f}"
+             f"{opts['width']}x{opts['height']}, {report['mesh']['n_tets']} tets "
+             f"({report['mesh'].get('backend')}), {opts.get('threads')} numba threads",
+             f"{'method':<42}{'total s':>10}{'per frame ms':>14}{'vs tets':>10}",
+             f"{'one-time build':<42}{t['build_s']:>10.2f}"
              f"{'':>14}{'(cached)' if t['build_cached'] else '':>10}",
-             f"{'tets (deform+val+walk)':<22}{t['tet_total_s']:>10.3f}"
+             f"{'tets: deform+validate+walk':<42}{t['tet_total_s']:>10.3f}"
              f"{1e3 * t['tet_total_s'] / n:>14.1f}{1.0:>10.2f}"]
-    if t["kd_total_s"] is not None:
-        lines.append(f"{'kd-tree rebuild+render':<22}{t['kd_total_s']:>10.3f}"
-                     f"{1e3 * t['kd_total_s'] / n:>14.1f}{t['kd_over_tet']:>10.2f}")
-    if t["embree_total_s"] is not None:
-        lines.append(f"{'Embree rebuild+render':<22}{t['embree_total_s']:>10.3f}"
-                     f"{1e3 * t['embree_total_s'] / n:>14.1f}{t['embree_over_tet']:>10.2f}")
+    what = {"kd": "deform surface+rebuild+render", "embree": "deform surface+rebuild+render",
+            "warp": "deform surface+refit+render"}
+    for name, (label, _, _, agr) in REPORT_BASELINES.items():
+        tot = t.get(f"{name}_total_s")
+        if tot is not None:
+            lines.append(f"{label + ': ' + what[name]:<42}{tot:>10.3f}{1e3 * tot / n:>14.1f}"
+                         f"{t[f'{name}_over_tet']:>10.2f}")
+    if t.get("best_baseline"):
+        lines.append(f"tets / best baseline ({REPORT_BASELINES[t['best_baseline']][0]}): "
+                     f"{t['tet_over_best_baseline']:.3f}")
+    agrees = ", ".join(f"{REPORT_BASELINES[k][0]} {t[f'min_{REPORT_BASELINES[k][3]}']}"
+                       for k in REPORT_BASELINES if t.get(f"min_{REPORT_BASELINES[k][3]}")
+                       is not None)
     lines.append(f"lost rays {t['lost_rays']}, step-cap hits {t['step_cap_hits']}, inverted tets "
-                 f"{t['n_inverted']}, rebuilds {t['rebuilds']}, min agreement "
-                 f"{t['min_agreement']}")
+                 f"{t['n_inverted']}, rebuilds {t['rebuilds']}, min agreement with the walk: "
+                 f"{agrees or '-'}")
     text = "\n".join(lines)
     print(text)
     return text
