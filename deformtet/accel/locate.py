@@ -47,14 +47,21 @@ def locate_layout(lay: WalkLayout, pts64: np.ndarray, q: np.ndarray, start: int)
     _kl._locate_points(lay.rec, lay.nbr, pts64, q, int(start), max_steps, out, status)
     # the walk left through the boundary (possible inside a non-convex, deformed domain) or hit
     # its cap: test every tet; the first point no tet holds ends the search
+    undecidable = np.flatnonzero(status == 3)
+    if len(undecidable):
+        raise ValueError(_undecidable_message(q[int(undecidable[0])]))
+    # the walk left through the boundary (possible inside a non-convex, deformed domain) or hit
+    # its cap: test every tet; the first point no tet holds ends the search
     failed = np.flatnonzero(status != 0)
     for k, i in enumerate(failed):
-        inside = np.empty(lay.n_tets, dtype=np.bool_)
+        inside = np.empty(lay.n_tets, dtype=np.int8)
         _kl._contains_all(lay.rec, pts64, q[i, 0], q[i, 1], q[i, 2], inside)
-        hit = np.flatnonzero(inside)
+        hit = np.flatnonzero(inside == 1)
         if len(hit):
             out[i] = hit[0]
             continue
+        if (inside < 0).any():
+            raise ValueError(_undecidable_message(q[i]))
         lo, hi = pts64.min(axis=0), pts64.max(axis=0)
         raise ValueError(
             f"point {int(i)} of {n}, {q[i].tolist()}, lies outside the tetrahedralized domain "
@@ -62,6 +69,12 @@ def locate_layout(lay: WalkLayout, pts64: np.ndarray, q: np.ndarray, start: int)
             "check); move the camera / ray origins inside the domain or build the mesh with a "
             "larger domain box")
     return out
+
+
+def _undecidable_message(p) -> str:
+    return (f"cannot decide which tet holds the point {p.tolist()}: its coordinates or the "
+            "mesh's lie outside the range of exact expansion arithmetic (about 1e-60 to 1e60 in "
+            "magnitude); rescale the scene")
 
 
 def start_hint(lay: WalkLayout, start) -> int:

@@ -369,6 +369,12 @@ def _orient_exact_one(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     return 0
 
 
+#: The exact stage for one tet, for numba kernels elsewhere in the package (the walk's point
+#: location): ``orient_exact_one(ax, ..., dz)`` -> the sign of det[b-a, c-a, d-a] (+1, -1, 0) by
+#: expansion arithmetic, or ``SIGN_NEEDS_BIGINT`` for coordinates outside its exact range.
+orient_exact_one = _orient_exact_one
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _orient_exact_tets(points, tets, idx, out):
     """Exact stage for the tets idx; out[j] = sign of tet idx[j] or SIGN_NEEDS_BIGINT."""

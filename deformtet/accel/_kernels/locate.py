@@ -7,6 +7,8 @@ import numba as nb
 import numpy as np
 from numba import prange
 
+from ...exact.predicates import SIGN_NEEDS_BIGINT
+from ...exact.predicates import orient_exact_one as _orient_exact_one
 from ...exact.predicates import orient_filter_one as _orient_filter_one
 from .walk_signs import _FVA, _JIT, _U1, _U2, _U3, _U8
 
@@ -14,19 +16,30 @@ from .walk_signs import _FVA, _JIT, _U1, _U2, _U3, _U8
 # ----------------------------------------------------------------------------- point location
 @nb.njit(**_JIT)
 def _outside_face(pts, R, t, f, qx, qy, qz):
-    """True when q is certainly on the outer side of local face f of tet t."""
+    """1 when q lies strictly on the outer side of local face f of tet t, 0 when not, -1 when
+    the exact stage cannot decide (coordinates outside its range).  Exact: the filter first,
+    then expansion arithmetic where the filter is not certain, so a point a hair off a face is
+    put on its true side (the walk decides with exact signs too)."""
     ia = R[t, _FVA[f, 0]]
     ib = R[t, _FVA[f, 1]]
     ic = R[t, _FVA[f, 2]]
-    _, s = _orient_filter_one(pts[ia, 0], pts[ia, 1], pts[ia, 2], pts[ib, 0], pts[ib, 1],
-                              pts[ib, 2], pts[ic, 0], pts[ic, 1], pts[ic, 2], qx, qy, qz)
-    return s == 1
+    ax, ay, az = pts[ia, 0], pts[ia, 1], pts[ia, 2]
+    bx, by, bz = pts[ib, 0], pts[ib, 1], pts[ib, 2]
+    cx, cy, cz = pts[ic, 0], pts[ic, 1], pts[ic, 2]
+    _, s = _orient_filter_one(ax, ay, az, bx, by, bz, cx, cy, cz, qx, qy, qz)
+    if s == 0:  # undecided by the filter
+        s = _orient_exact_one(ax, ay, az, bx, by, bz, cx, cy, cz, qx, qy, qz)
+        if s == SIGN_NEEDS_BIGINT:
+            return -1
+    return 1 if s == 1 else 0
 
 
 @nb.njit(**_JIT)
 def _locate_one(R, NB, pts, qx, qy, qz, t, max_steps, seed):
     """Stochastic visibility walk (Devillers, Pion and Teillaud, "Walking in a triangulation",
-    2002).  Returns (tet, status): 0 found, 1 outside the domain, 2 step cap."""
+    2002) with exact steps.  Returns (tet, status): 0 found, 1 left the domain (through a
+    boundary face; in a non-convex, deformed domain the point may still be inside), 2 step cap,
+    3 a side the exact stage cannot decide."""
     rng = np.uint64(seed) * np.uint64(6364136223846793005) + np.uint64(1442695040888963407)
     prev = -1
     for _ in range(max_steps):
@@ -38,7 +51,10 @@ def _locate_one(R, NB, pts, qx, qy, qz, t, max_steps, seed):
             u = NB[t, f]
             if u == prev and u >= 0:
                 continue  # q is inside the face we came through
-            if _outside_face(pts, R, t, f, qx, qy, qz):
+            side = _outside_face(pts, R, t, f, qx, qy, qz)
+            if side < 0:
+                return t, 3
+            if side == 1:
                 if u < 0:
                     return t, 1
                 prev = t
@@ -64,14 +80,18 @@ def _locate_points(R, NB, pts, q, start, max_steps, out_tet, out_status):
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _contains_all(R, pts, qx, qy, qz, out):
-    """out[t] = q is not certainly outside any face of t (brute-force location fallback)."""
+    """out[t] (int8): 1 when q lies in tet t or on its boundary, 0 when strictly outside one of
+    its faces, -1 when a side cannot be decided exactly (the brute-force location fallback)."""
     for t in prange(R.shape[0]):
-        ok = True
+        code = 1
         for f in range(4):
-            if _outside_face(pts, R, t, f, qx, qy, qz):
-                ok = False
+            side = _outside_face(pts, R, t, f, qx, qy, qz)
+            if side == 1:
+                code = 0
                 break
-        out[t] = ok
+            if side < 0:
+                code = -1
+        out[t] = code
 
 
 # ----------------------------------------------------------------------------- float32 check
