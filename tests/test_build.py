@@ -194,3 +194,14 @@ def test_backend_failure_reraised_with_message():
     v, f = _tri()
     with pytest.raises(BackendError, match="fail failed: RuntimeError: mesher says no"):
         run_isolated("fail", v, f, "mesher says no", progress=False)
+
+
+def test_an_input_that_vanishes_in_the_build_is_an_error(tmp_path):
+    """A lone triangle encloses no volume: fTetWild (the auto path for open input) keeps no
+    surface from it. That must be an error naming the problem, not a mesh without a surface
+    (nothing to hit), and nothing is cached."""
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    f = np.array([[0, 1, 2]])
+    with pytest.raises(dt.InputError, match="kept none of the input's 1 triangle"):
+        dt.tetrahedralize((v, f), cache_dir=tmp_path)
+    assert not list(tmp_path.iterdir())

@@ -147,6 +147,14 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     set_timeout(timeout)
     mesh, extra = _BUILDERS[backend](surfs, dom, opts, isolate, progress)
     extra.setdefault("backend", backend)  # auto names the path it took
+    if len(mesh.surface_faces) == 0:
+        n_in = sum(len(s.faces) for s in surfs)
+        raise InputError(
+            f"the build kept none of the input's {n_in} triangle(s) as a surface: "
+            f"{extra['backend']} ({extra.get('backend_reason', 'as asked')}) keeps a surface "
+            "only where it bounds a volume (generalized winding number above 1/2), and these "
+            "triangles enclose none. Give closed surfaces (e.g. a thin closed solid instead of "
+            "a single sheet)")
     mesh.stats.update(extra)
     mesh.stats.update(dihedral_stats(mesh))
     mesh.stats.update({
