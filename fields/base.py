@@ -313,6 +313,24 @@ class Field:
     scales the motion by the same factor and leaves step counts unchanged.
     """
 
+    #: Methods a subclass may not override: every evaluation (``fields.advect``, the Jacobian
+    #: bound of the step control, the scene checks) reads the field's terms through one
+    #: compiled kernel, so an overridden ``velocity`` would be ignored without a word.
+    _EVALUATORS = ("velocity", "jacobian", "velocity_jacobian", "jacobian_bound", "program")
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        own = [name for name in Field._EVALUATORS if name in cls.__dict__]
+        if own:
+            raise TypeError(
+                f"{cls.__name__} overrides {', '.join(own)}: a fields.Field is evaluated from "
+                "its terms by one compiled kernel (by fields.advect and the step control), so an "
+                "overridden method would be ignored. Build your field from the shipped ones "
+                "instead: sums, differences and multiples of fields, .modulated(envelope), "
+                ".retimed(...), .ramped(ramp) (docs/fields.md, 'Your own field'); a subclass "
+                "may add a constructor that does this")
+        return None
+
     def __init__(self, terms=()):
         terms = tuple(terms)
         for t in terms:

@@ -452,3 +452,28 @@ def test_defaults_act_on_the_unit_region(cls):
     if cls not in (fields.Rotation, fields.ABC, fields.TaylorGreen):  # compact by default
         far = np.array([[1.0, 1.0, 1.0], [-1.0, 1.0, -1.0], [2.0, 0.0, 0.0], [0.0, 0.0, -1.5]])
         assert not f.velocity(far, 0.1).any()
+
+
+def test_a_subclass_overriding_velocity_is_refused_with_the_way_to_write_one():
+    """Every evaluation reads a field's terms through one compiled kernel, so an overridden
+    velocity would be ignored silently (the points would not move): the class is refused when
+    it is defined, and the message says how to build a field instead."""
+    with pytest.raises(TypeError, match=r"overrides velocity.*Build your field from the shipped"):
+        class Mine(fields.Field):  # noqa: F841 - its definition is what is tested
+            def velocity(self, x, t=0.0):
+                return np.zeros_like(x)
+    with pytest.raises(TypeError, match="overrides jacobian"):
+        class Mine2(fields.Field):  # noqa: F841
+            def jacobian(self, x, t=0.0):
+                return np.zeros((len(x), 3, 3))
+
+    class Built(fields.Field):  # a constructor that composes shipped fields is fine
+        def __init__(self, strength=1.0):
+            super().__init__((fields.Twist(axis=(0, 1, 0), radius=0.8, strength=strength)
+                              + 0.1 * fields.Translate(direction=(0, 0, 1))).terms)
+
+    p = np.random.default_rng(2).uniform(-1, 1, (200, 3))
+    ref = fields.Twist(axis=(0, 1, 0), radius=0.8) + 0.1 * fields.Translate(direction=(0, 0, 1))
+    moved = fields.advect(Built(), p, 0.0, 0.4)
+    assert np.abs(moved - p).max() > 1e-2
+    np.testing.assert_array_equal(moved, fields.advect(ref, p, 0.0, 0.4))
