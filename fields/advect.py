@@ -87,6 +87,26 @@ def _run(field, method, x, t, h, n, parallel):
     return out
 
 
+#: At most this many RK4 steps per call: a field needing more to follow one span of time is far
+#: beyond what a frame can show (the shipped scenes take 1-3 steps per frame), and would run
+#: practically forever (a strength of 1e308 asks for about 1e308 steps).
+MAX_STEPS = 100_000
+
+
+def _too_strong(field, x, t0, t1, jb, n_steps, cfl) -> str:
+    """The error message of a field too strong for automatic step control."""
+    strength = max((abs(t.strength) for t in field.terms), default=0.0)
+    name = repr(field)
+    if len(name) > 80:
+        name = type(field).__name__
+    what = (f"its Jacobian bound |grad v| is not finite ({jb})" if n_steps is None else
+            f"following it would take about {n_steps:.3g} RK4 steps (|h| |grad v| <= {cfl}, "
+            f"with |grad v| up to {jb:.3g}), more than MAX_STEPS = {MAX_STEPS:,}")
+    return (f"field {name} (largest term strength {strength:.3g}) is too strong to advect "
+            f"{len(x)} points from t={t0:g} to t={t1:g}: {what}. Lower the field's strength, "
+            "or split the time span into more frames")
+
+
 def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5,
            n_steps=None, return_info=False, parallel=None):
     """Move points along the field from time ``t0`` to ``t1``.
@@ -189,6 +209,8 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
         for _ in range(3):  # the bound must cover at least the first step
             jb = field.jacobian_bound(x, t, t + sign * window, parallel=parallel)
             n_bound += 1
+            if not math.isfinite(jb):
+                raise ValueError(_too_strong(field, x, t0, t1, jb, None, cfl))
             h_cap = cfl / jb if jb > 0.0 else remaining
             if max_step is not None:
                 h_cap = min(h_cap, max_step)
@@ -198,6 +220,8 @@ def advect(field: Field, points, t0, t1, *, method="rk4", max_step=None, cfl=0.5
                 break
             window = h
         jb_max = max(jb_max, jb)
+        if steps + n_left > MAX_STEPS:
+            raise ValueError(_too_strong(field, x, t0, t1, jb, steps + n_left, cfl))
         n = max(1, min(n_left, CHUNK, math.floor(window / h * (1 + tiny))))
         t_end = t1 if n == n_left else t + sign * n * h
         h_signed = (t_end - t) / n

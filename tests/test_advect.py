@@ -285,3 +285,17 @@ def test_read_only_points_are_accepted_and_untouched():
     out = fields.advect(f, ro, 0.0, 0.1)
     assert np.array_equal(out, fields.advect(f, p, 0.0, 0.1))
     assert np.array_equal(ro, p)
+
+
+@pytest.mark.parametrize("scale", [1e5, 1e308])
+def test_a_field_too_strong_to_follow_is_a_clear_error(scale):
+    """Step control with no cap would take about `scale` steps (practically forever): the call
+    stops before stepping and names the field, its strength and the fix."""
+    from fields.advect import MAX_STEPS
+
+    p = np.random.default_rng(0).uniform(-1, 1, (2000, 3))
+    with pytest.raises(ValueError, match=r"twist\).*strength.*too strong.*Lower the field"):
+        fields.advect(fields.Twist() * scale, p, 0.0, 1.0)
+    # a strong but followable field still runs to the end
+    res = fields.advect(fields.Twist() * 64.0, p, 0.0, 1.0, return_info=True)
+    assert 100 < res.n_steps <= MAX_STEPS
