@@ -194,3 +194,40 @@ def test_warm_up_compiles_every_kernel_a_frame_uses(tmp_path, policy):
     assert got["n_dispatchers"] > 20  # the kernels were found
     assert all(not v for v in got["new"].values()), got["new"]
     assert (got["rebuilds"] > 0) == (policy == "rebuild"), got["rebuilds"]
+
+
+def test_a_scene_without_a_field_animates_its_camera_only(tmp_path):
+    """field=None: nothing deforms (every frame validates as the rest mesh), the frames are
+    rendered; it used to write frame 0 and then fail at frame 1."""
+    scene = dt.Scene(name="still", surfaces=["elephant.off"], field=None,
+                     camera=dt.Orbit(target=(0, 0, 0), radius=1.2, height=0.3, degrees=40),
+                     frames=3, width=24, height=24, build={"backend": "tetgen"})
+    import imageio.v3 as iio
+
+    res = animate(scene, tmp_path / "a", progress=False, gif=False, baselines="kd")
+    assert res.rendered == [0, 1, 2]
+    assert all(r["deform_steps"] == 0 and r["n_inverted"] == 0 for r in res.report["frames"])
+    imgs = [iio.imread(tmp_path / "a" / "frames" / f"tet_{i:04d}.png") for i in range(3)]
+    assert not np.array_equal(imgs[0], imgs[2])  # the camera moved
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"camera": dt.Orbit(target=(0, 0, 0), radius=1.2, height=0.3, degrees=180),
+      "domain": [[-1.5, -1.5, -1.0], [1.5, 1.5, 1.35]]}, "outside the tetrahedralized domain"),
+    ({"width": 0}, "width must be a positive integer"),
+    ({"camera": ((0.0, 0.0, 1.0), (0.0, 0.0, 1.0))}, "eye and target coincide"),
+    ({"policy": "retry"}, "unknown inversion policy"),
+    ({"field": "twist"}, "field must be a fields.Field"),
+])
+def test_a_bad_scene_is_refused_before_anything_is_written(tmp_path, bad, match):
+    """Every frame's camera, the image size, the policy and the field are checked before the
+    first file: a camera that leaves an explicit domain after frame 0 used to write frame 0
+    and then fail at frame 1."""
+    kw = dict(name="bad", surfaces=["elephant.off"], field=None,
+              camera=((0.0, 0.0, 1.2), (0.0, 0.0, 0.0)), frames=4, width=16, height=16,
+              build={"backend": "tetgen"})
+    kw.update(bad)
+    scene = dt.Scene(**kw)
+    with pytest.raises(dt.InputError, match=match):
+        animate(scene, tmp_path / "out", progress=False, gif=False)
+    assert not (tmp_path / "out").exists()

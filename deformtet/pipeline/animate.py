@@ -65,6 +65,32 @@ def _check_camera_inside(mesh, scene: Scene, times) -> None:
                 "move the camera path inside the domain")
 
 
+def check_scene(scene: Scene, times) -> None:
+    """Everything of a scene that can be checked before its mesh exists, at every frame: the
+    field (a ``fields.Field``, or None for geometry that does not move), the camera and light
+    at every frame time (finite, eye not at the target, image size), the inversion policy.
+
+    Raises
+    ------
+    InputError
+        Naming the scene, the frame time and what to change.
+    """
+    import fields
+
+    if scene.field is not None and not isinstance(scene.field, fields.Field):
+        raise InputError(f"scene {scene.name!r}: field must be a fields.Field (or None for a "
+                         f"scene whose geometry does not move), got {type(scene.field).__name__}")
+    for t in times:
+        try:
+            scene.camera_at(float(t))
+            light = np.asarray(scene.light_at(float(t)), dtype=np.float64)
+        except (ValueError, TypeError) as exc:
+            raise InputError(f"scene {scene.name!r} at t={float(t):.4g}: {exc}") from None
+        if light.shape != (3,) or not np.isfinite(light).all():
+            raise InputError(f"scene {scene.name!r} at t={float(t):.4g}: the light must be a "
+                             f"finite 3-vector, got {light.tolist()}")
+
+
 def build_scene_mesh(scene: Scene, *, progress: bool | None = None):
     """Tetrahedralize the domain the scene requires (cached). Returns (mesh, domain)."""
     from ..mesh.build import tetrahedralize
@@ -255,6 +281,8 @@ def _surface_deform_seconds(scene, prev, t0, t1) -> float:
     vertex).  The baselines render the tets' positions, so the result is only timed."""
     import fields
 
+    if scene.field is None:
+        return 0.0
     surf = prev.topology_cache("surface_vertices",
                                lambda m: np.unique(np.asarray(m.surface_faces).reshape(-1)))
     p = np.array(prev.points[surf], copy=True)
@@ -358,9 +386,10 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
             numba.set_num_threads(old_threads)
 
     # ---- everything that can fail on bad input happens before any file is written
-    mesh, domain = build_scene_mesh(scene, progress=progress)
-    _check_camera_inside(mesh, scene, times[:1])
+    check_scene(scene, times)
     pol = inversion_policy(scene, policy)
+    mesh, domain = build_scene_mesh(scene, progress=progress)
+    _check_camera_inside(mesh, scene, times)
     frames_dir.mkdir(parents=True, exist_ok=True)
 
     ropts = {"baselines": names, "threads": numba.get_num_threads()}
@@ -418,9 +447,12 @@ def inversion_policy(scene, policy: str | None = None):
     """The :class:`deformtet.pipeline.policy.InversionPolicy` an animation of ``scene`` applies
     (mode ``policy``, default ``scene.policy``; ``"rebuild"`` re-tetrahedralizes the deformed
     surfaces with ``scene.build``); the scene checks apply the same."""
-    from .policy import InversionPolicy
+    from .policy import POLICIES, InversionPolicy
 
     mode = policy or scene.policy
+    if mode not in POLICIES:
+        raise InputError(f"scene {scene.name!r}: unknown inversion policy {mode!r}; choose one "
+                         f"of {', '.join(POLICIES)}")
     return InversionPolicy(mode=mode, rebuild_fn=_rebuild_fn(scene) if mode == "rebuild" else None)
 
 
@@ -433,7 +465,8 @@ def advect_frame_fn(scene, timer=None):
 
     def advect_fn(p, a, b, n_sub):
         t_start = time.perf_counter()
-        res = fields.advect(scene.field, p, a, b, return_info=True,
+        field = scene.field if scene.field is not None else fields.Field()  # None: no motion
+        res = fields.advect(field, p, a, b, return_info=True,
                             max_step=abs(b - a) / n_sub if n_sub > 1 else None)
         if timer is not None:
             timer["s"] = timer.get("s", 0.0) + time.perf_counter() - t_start
