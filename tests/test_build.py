@@ -205,3 +205,30 @@ def test_an_input_that_vanishes_in_the_build_is_an_error(tmp_path):
     with pytest.raises(dt.InputError, match="kept none of the input's 1 triangle"):
         dt.tetrahedralize((v, f), cache_dir=tmp_path)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_cache_that_cannot_be_written_warns_and_the_mesh_still_comes_back(tmp_path):
+    """A build cache folder that cannot be created or written (here: a file in its place; as
+    root, permissions would not stop the write) is a warning, not an error after the build, and
+    the CLI still writes the --out file it was asked for."""
+    from deformtet.pipeline.cli import main
+
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("x")
+    with pytest.warns(UserWarning, match="cannot be written.*DEFORMTET_CACHE"):
+        mesh = dt.tetrahedralize("elephant.off", backend="tetgen", cache_dir=blocker / "cache")
+    assert mesh.n_tets > 0 and len(mesh.surface_faces) == 5558
+    out = tmp_path / "m.npz"
+    import os
+    old = os.environ.get("DEFORMTET_CACHE")
+    os.environ["DEFORMTET_CACHE"] = str(blocker / "cache")
+    try:
+        with pytest.warns(UserWarning, match="cannot be written"):
+            assert main(["build", "elephant.off", "--backend", "tetgen", "--out", str(out)]) == 0
+    finally:
+        if old is None:
+            os.environ.pop("DEFORMTET_CACHE")
+        else:
+            os.environ["DEFORMTET_CACHE"] = old
+    assert dt.TetMesh.load(out).n_tets == mesh.n_tets
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]  # no temp file left

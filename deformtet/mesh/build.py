@@ -26,6 +26,7 @@ The names other modules use from the build are importable from here too.
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 from .backends.auto import build_auto
@@ -170,5 +171,10 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     })
     mesh.stats["checksum"] = mesh_checksum(mesh)
     if cache:
-        mesh.save(path)
+        try:
+            mesh.save(path)
+        except OSError as exc:  # the mesh is built: a cache that cannot be written only warns
+            warnings.warn(f"the build cache {cdir} cannot be written ({exc.strerror or exc}); "
+                          "the mesh is not cached. Set DEFORMTET_CACHE (or cache_dir=) to a "
+                          "writable folder, or pass cache=False", stacklevel=2)
     return mesh

@@ -13,6 +13,8 @@ Conventions (see ``docs/design.md``):
 from __future__ import annotations
 
 import json
+import os
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -358,13 +360,17 @@ class TetMesh:
         """Write the mesh to ``path`` (npz). Atomic: a temp file is renamed into place."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
+        # a name of this process's own: two processes saving one path never share a temp file
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp.npz")
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays["rest_points"] = self.rest_points
         arrays["stats_json"] = np.array(json.dumps(self.stats, sort_keys=True, default=str))
         arrays["format_version"] = np.array(_FORMAT_VERSION)
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
+        try:
+            np.savez(tmp, **arrays)
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path) -> "TetMesh":
