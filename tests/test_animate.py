@@ -72,9 +72,56 @@ def test_interrupted_run_resumes_from_the_last_frame(tmp_path):
     assert np.array_equal(iio.imread(out / "frames" / "tet_0003.png"),
                           iio.imread(tmp_path / "whole" / "frames" / "tet_0003.png"))
     assert whole.rendered == [0, 1, 2, 3]
-    # a different frame count has other frame times: nothing is reused
-    other = animate(_scene(frames=3), out, progress=False)
+    # a different frame count has other frame times: nothing is reused, and the folder does
+    # not keep the other run's frames beside the new ones
+    with pytest.warns(UserWarning, match="starting over .its 4 frame images are removed"):
+        other = animate(_scene(frames=3), out, progress=False)
     assert other.rendered == [0, 1, 2]
+    assert sorted(p.name for p in (out / "frames").glob("tet_*.png")) == [
+        "tet_0000.png", "tet_0001.png", "tet_0002.png"]
+
+
+@pytest.mark.parametrize("which, content", [
+    ("report.json", b"[1, 2]"), ("report.json", b"{not json"), ("state.npz", b"PK\x03\x04trunc")])
+def test_a_corrupt_report_or_state_is_ignored_with_a_warning(tmp_path, which, content):
+    """A report.json that is not a report, or a truncated state.npz, in the output folder: the
+    run warns naming the file and starts over (it used to stop with an AttributeError or
+    BadZipFile, leaving the user to delete files by hand)."""
+    out = tmp_path / "anim"
+    animate(_scene(frames=3), out, progress=False, stop_after=2, baselines=False)
+    (out / which).write_bytes(content)
+    with pytest.warns(UserWarning, match=f"ignoring the unreadable .*{which.split('.')[0]}"):
+        res = animate(_scene(frames=3), out, progress=False, baselines=False)
+    assert res.rendered == [0, 1, 2]
+
+
+def test_one_output_folder_holds_one_run_at_a_time(tmp_path):
+    """A second run into a folder another live run holds is refused before it writes, naming
+    the owner; a lock left by a run that died is taken over; no temporary file is left."""
+    import os
+    import subprocess
+    import sys
+
+    from deformtet.pipeline.outputs import OutputLock
+
+    out = tmp_path / "anim"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / OutputLock.NAME).write_text(str(holder.pid))
+        with pytest.raises(dt.InputError, match=f"in use by another deformtet run .pid {holder.pid}"):
+            animate(_scene(frames=2), out, progress=False, baselines=False)
+        assert not (out / "frames").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder is gone: its lock is stale and is taken over
+    res = animate(_scene(frames=2), out, progress=False, baselines=False)
+    assert res.rendered == [0, 1]
+    assert not (out / OutputLock.NAME).exists()  # released
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]
+    with OutputLock(out):
+        assert (out / OutputLock.NAME).read_text() == str(os.getpid())
 
 
 def test_inverting_field_stops_before_writing_the_bad_frame(tmp_path):

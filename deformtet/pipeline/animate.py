@@ -14,16 +14,16 @@ stopped and finished frames are never redone.
 """
 from __future__ import annotations
 
-import json
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..mesh.surfaces import InputError
-from .outputs import (build_report, plot_times, print_table, save_state,  # noqa: F401
-                      write_json, write_movie, write_png)
+from .outputs import (OutputLock, build_report, load_report, load_state,  # noqa: F401
+                      plot_times, print_table, save_state, write_json, write_movie, write_png)
 from .scene import Scene, required_domain
 
 REPORT_FRAME_KEYS = ("frame", "t", "deform_s", "deform_steps", "validate_s", "tet_render_s",
@@ -111,27 +111,35 @@ def agreement(a: np.ndarray, b: np.ndarray) -> float:
 
 def _resume(out: Path, scene, mesh, domain, times, precision, ropts):
     """(start frame, points at it, finished records) from a previous run's report and state in
-    ``out``, when they belong to this scene, mesh and options; else a fresh start."""
-    report_path = out / "report.json"
+    ``out``, when they belong to this scene, mesh and options; else a fresh start.  A report or
+    state that cannot be read is ignored with a warning naming it; the frames of a run of
+    another scene or other options in ``out`` are removed, with a warning, so that the folder
+    never mixes two runs."""
+    old_report = load_report(out / "report.json")
     old = {}
-    if report_path.exists():
-        try:
-            old_report = json.loads(report_path.read_text())
-            same = (old_report.get("mesh", {}).get("cache_key") == mesh.stats.get("cache_key")
-                    and old_report.get("options") == build_report(
-                        scene, mesh, domain, [], len(times), precision, **ropts)["options"])
-            if same:
-                old = {r["frame"]: r for r in old_report.get("frames", [])
-                       if r["frame"] < len(times) and r["t"] == float(times[r["frame"]])}
-        except (json.JSONDecodeError, KeyError, TypeError):
-            old = {}
-    state_path = out / _STATE
+    if old_report is not None:
+        want = build_report(scene, mesh, domain, [], len(times), precision, **ropts)["options"]
+        same = (old_report.get("scene") == scene.name
+                and (old_report.get("mesh") or {}).get("cache_key") == mesh.stats.get("cache_key")
+                and old_report.get("options") == want)
+        if same:
+            for r in old_report.get("frames", []):
+                try:
+                    if r["frame"] < len(times) and r["t"] == float(times[r["frame"]]):
+                        old[int(r["frame"])] = r
+                except (KeyError, TypeError, IndexError):
+                    continue
+        else:
+            stale = sorted((out / "frames").glob("*_[0-9][0-9][0-9][0-9].png"))
+            warnings.warn(f"{out} holds a run of scene {old_report.get('scene')!r} with other "
+                          f"options or another mesh; starting over (its {len(stale)} frame "
+                          "images are removed)", stacklevel=3)
+            for f in stale:
+                f.unlink(missing_ok=True)
     start_frame, points = 0, mesh.points
-    if old and state_path.exists():
-        with np.load(state_path) as z:
-            if int(z["n_points"]) == mesh.n_points:
-                start_frame = int(z["next_frame"])
-                points = z["points"]
+    state = load_state(out / _STATE) if old else None
+    if state is not None and len(state[0]) == mesh.n_points:
+        points, start_frame = state
     start_frame = min(start_frame, max(old.keys(), default=-1) + 1)
     records = [old[i] for i in range(start_frame) if i in old]
     if len(records) != start_frame:  # report and state disagree: start over
@@ -370,7 +378,6 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     scene = scene.reduced(frames=frames, size=size)
     times = scene.times()
     out = Path(out)
-    frames_dir = out / "frames"
     names = choose_baselines(baselines, embree)
     if threads is not None:
         if int(threads) < 1 or int(threads) > numba.config.NUMBA_NUM_THREADS:
@@ -390,6 +397,17 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     pol = inversion_policy(scene, policy)
     mesh, domain = build_scene_mesh(scene, progress=progress)
     _check_camera_inside(mesh, scene, times)
+    with OutputLock(out):  # one run at a time in a folder
+        return _run(scene, out, mesh, domain, times, pol, names, precision, progress,
+                    stop_after, cost_images, kd_frames, gif)
+
+
+def _run(scene, out, mesh, domain, times, pol, names, precision, progress, stop_after,
+         cost_images, kd_frames, gif) -> AnimationResult:
+    """The frame loop of :func:`animate`, once its inputs are checked and ``out`` is locked."""
+    import numba
+
+    frames_dir = out / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
 
     ropts = {"baselines": names, "threads": numba.get_num_threads()}

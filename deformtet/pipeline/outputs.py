@@ -4,14 +4,87 @@ from __future__ import annotations
 
 import json
 import os
+import uuid
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+def temp_name(path: Path) -> Path:
+    """A temporary file beside ``path`` of this process's own (renamed into place when done):
+    two processes writing one folder never share a temporary name."""
+    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    tmp = temp_name(path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+class OutputLock:
+    """An output folder held by one animation at a time: ``.deformtet.lock`` holds the owner's
+    pid; a second run into the folder is refused with a clear error, and a lock whose process
+    has ended (a killed run) is taken over.
+
+    Use as a context manager around everything that writes into the folder.
+    """
+
+    NAME = ".deformtet.lock"
+
+    def __init__(self, folder: Path):
+        self.path = Path(folder) / self.NAME
+        self.held = False
+
+    def __enter__(self):
+        from ..mesh.surfaces import InputError
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                owner = _lock_owner(self.path)
+                if owner is not None and _alive(owner):
+                    raise InputError(
+                        f"{self.path.parent} is in use by another deformtet run (pid {owner}); "
+                        "give this run another --out folder, or wait for that one to end") from None
+                self.path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(str(os.getpid()))
+            self.held = True
+            return self
+        raise InputError(f"could not take the lock {self.path}; remove it if no run is using "
+                         "the folder")
+
+    def __exit__(self, *exc):
+        if self.held:
+            self.path.unlink(missing_ok=True)
+            self.held = False
+        return False
+
+
+def _lock_owner(path: Path):
+    try:
+        return int(path.read_text().strip() or -1)
+    except (OSError, ValueError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
@@ -35,10 +108,43 @@ def _json_default(o):
 
 
 def save_state(path: Path, points, next_frame: int) -> None:
-    tmp = path.with_name(".state.tmp.npz")
-    np.savez(tmp, points=points, next_frame=np.array(next_frame),
-             n_points=np.array(len(points)))
-    os.replace(tmp, path)
+    tmp = temp_name(path)
+    try:
+        np.savez(tmp, points=points, next_frame=np.array(next_frame),
+                 n_points=np.array(len(points)))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def load_state(path: Path):
+    """(points, next frame) of a run's state file, or None when it is absent or unreadable (a
+    truncated or foreign file is reported by a warning naming it, and ignored)."""
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return np.asarray(z["points"], dtype=np.float64), int(z["next_frame"])
+    except Exception as exc:  # noqa: BLE001 - zip, key or value errors: not a state file
+        warnings.warn(f"ignoring the unreadable resume state {path} ({type(exc).__name__}: "
+                      f"{exc}); the animation starts from frame 0", stacklevel=3)
+        return None
+
+
+def load_report(path: Path):
+    """A previous run's report.json as a dict, or None when it is absent or not a report (a
+    corrupt one is reported by a warning naming it, and ignored)."""
+    if not path.exists():
+        return None
+    try:
+        rep = json.loads(path.read_text())
+        if not isinstance(rep, dict) or not isinstance(rep.get("frames", []), list):
+            raise ValueError("not a deformtet report")
+        return rep
+    except (OSError, ValueError) as exc:
+        warnings.warn(f"ignoring the unreadable report {path} ({exc}); the animation starts "
+                      "from frame 0", stacklevel=3)
+        return None
 
 
 #: The baselines a report may hold: (name in the tables, update, render, agreement keys).
@@ -137,10 +243,13 @@ def plot_times(report: dict, path: Path) -> None:
     ax.set_title(f"{report['scene']}: time to image per frame")
     ax.legend(fontsize=7, ncol=3)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    os.replace(tmp, path)
+    tmp = temp_name(path)
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
 
 
 def _stack(ax, x, w, frames, stages):
@@ -171,9 +280,12 @@ def write_movie(frames_dir: Path, out: Path, n_frames: int, fps: int = 20) -> No
     try:
         import imageio
 
-        tmp = out / ".animation.tmp.mp4"
-        imageio.mimwrite(tmp, imgs, fps=fps, format="FFMPEG", macro_block_size=1)
-        os.replace(tmp, out / "animation.mp4")
+        tmp = temp_name(out / "animation.mp4")
+        try:
+            imageio.mimwrite(tmp, imgs, fps=fps, format="FFMPEG", macro_block_size=1)
+            os.replace(tmp, out / "animation.mp4")
+        finally:
+            tmp.unlink(missing_ok=True)
     except Exception:  # noqa: BLE001 - the MP4 is optional; the GIF is written
         pass
 
