@@ -93,3 +93,31 @@ def test_directions_of_chosen_pixels_are_the_same_rows():
                 np.array([2.9]), np.ones(23 * 17, bool)):
         with pytest.raises(ValueError, match="pixels must be"):
             cam.directions(bad)
+
+
+def test_the_obvious_first_render_works(tmp_path):
+    """tetrahedralize, frame the surface, render: the framing's eye falls outside the default
+    domain (it used to fail with 'outside the tetrahedralized domain'); Camera.framing(...,
+    inside=mesh) keeps it inside, widening the view, and tetrahedralize(..., include=[eye])
+    grows the domain to hold it instead."""
+    import deformtet as dt
+
+    mesh = dt.tetrahedralize("elephant.off", backend="tetgen", cache_dir=tmp_path)
+    pts = mesh.points[np.unique(mesh.surface_faces)]
+    far = dt.Camera.framing(pts, width=32, height=32)
+    with pytest.raises(ValueError, match="outside the tetrahedralized domain"):
+        dt.render(mesh, far)
+    near = dt.Camera.framing(pts, width=32, height=32, inside=mesh)
+    lo, hi = mesh.bounds
+    assert (near.eye > lo).all() and (near.eye < hi).all() and near.fov_deg > far.fov_deg
+    r = dt.render(mesh, near)
+    assert r.lost == 0 and 0.05 < (r.face >= 0).mean() < 0.95
+    # every surface point is in view
+    rc = near.project(pts)
+    assert (rc >= 0).all() and (rc[:, 0] <= 32).all() and (rc[:, 1] <= 32).all()
+    grown = dt.tetrahedralize("elephant.off", backend="tetgen", include=[far.eye],
+                              cache_dir=tmp_path)
+    r2 = dt.render(grown, far)
+    assert r2.lost == 0 and (r2.face >= 0).any()
+    with pytest.raises(dt.InputError, match="domain= or include="):
+        dt.tetrahedralize("elephant.off", domain=mesh.bounds, include=[far.eye])

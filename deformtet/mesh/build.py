@@ -65,9 +65,9 @@ BUILD_OPTIONS = {
 }
 
 
-def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: bool = True,
-                   cache: bool = True, cache_dir=None, progress: bool | None = None,
-                   isolate: bool = True, **options) -> TetMesh:
+def tetrahedralize(surfaces, *, domain=None, include=None, backend: str = "auto",
+                   quality: bool = True, cache: bool = True, cache_dir=None,
+                   progress: bool | None = None, isolate: bool = True, **options) -> TetMesh:
     """Build one constrained tetrahedralization of the scene.
 
     Parameters
@@ -77,6 +77,10 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     domain : (2, 3) float64, optional
         Min and max corner of the box to fill; it must strictly contain the surfaces. Default:
         their bounds padded by ``DEFAULT_DOMAIN_PADDING`` (0.25) of their diagonal each side.
+    include : (k, 3) float64, optional
+        Without ``domain``: points the default domain grows to hold (padded likewise), such as
+        the eyes of the cameras that will look at the scene: every ray origin of the walk must
+        lie inside the domain.
     backend : {"auto", "tetgen", "ftetwild"}
     quality : bool
         tetgen: quality Delaunay (True) or plain constrained Delaunay (False).
@@ -132,7 +136,11 @@ def tetrahedralize(surfaces, *, domain=None, backend: str = "auto", quality: boo
     repair = bool(options.pop("repair", backend == "auto"))
     timeout = options.pop("timeout", None)
     surfs, repairs = prepare_surfaces(surfaces, repair=repair)
-    dom = check_domain(default_domain(surfs) if domain is None else domain, surfs)
+    if domain is not None and include is not None:
+        raise InputError("give domain= or include=, not both: include= grows the default "
+                         "domain, an explicit domain must already hold the points")
+    dom = check_domain(default_domain(surfs, include=include) if domain is None else domain,
+                       surfs)
     key_options = {"quality": bool(quality), **options, "repair": repair}
     key = cache_key(surfs, dom, backend, key_options)
     cdir = Path(cache_dir) if cache_dir is not None else default_cache_dir()

@@ -21,15 +21,37 @@ DEFAULT_DOMAIN_PADDING = 0.25
 BOX_CELL_REL = 0.125
 
 
-def default_domain(surfaces, padding: float = DEFAULT_DOMAIN_PADDING) -> np.ndarray:
-    """The surfaces' bounding box padded by ``padding`` times its diagonal on every side.
+def default_domain(surfaces, padding: float = DEFAULT_DOMAIN_PADDING,
+                   include=None) -> np.ndarray:
+    """The bounding box of the surfaces (and of the points ``include``) padded by ``padding``
+    times its diagonal on every side.
+
+    Parameters
+    ----------
+    surfaces
+        As :func:`deformtet.tetrahedralize` takes them.
+    padding : float
+    include : (k, 3) float64, optional
+        Points the domain must also hold, e.g. camera eyes (every ray origin of the tet walk
+        lies inside the domain).
 
     Returns
     -------
     (2, 3) float64
         Min and max corner.
+
+    Raises
+    ------
+    InputError
+        ``include`` is not (k, 3) finite coordinates.
     """
     lo, hi = surfaces_bounds(load_surfaces(surfaces))
+    if include is not None:
+        p = np.asarray(include, dtype=np.float64).reshape(-1, 3) if np.size(include) else None
+        if p is None or not np.isfinite(p).all():
+            raise InputError(f"include must be finite (k, 3) points (e.g. camera eyes), got "
+                             f"{np.shape(include)}")
+        lo, hi = np.minimum(lo, p.min(axis=0)), np.maximum(hi, p.max(axis=0))
     pad = padding * float(np.linalg.norm(hi - lo))
     return np.stack([lo - pad, hi + pad])
 

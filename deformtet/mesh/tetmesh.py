@@ -328,6 +328,14 @@ class TetMesh:
             cache[key] = build(self)
         return cache[key]
 
+    @property
+    def surface_points(self) -> np.ndarray:
+        """(k, 3) float64: the current positions of the constrained triangles' vertices (what a
+        camera frames: ``Camera.framing(mesh.surface_points, inside=mesh)``)."""
+        ids = self.topology_cache("surface_vertices",
+                                  lambda m: np.unique(np.asarray(m.surface_faces).reshape(-1)))
+        return self.points[ids]
+
     def surface(self):
         """The constrained triangles over the CURRENT points, as a ``trimesh.Trimesh``.
 

@@ -291,9 +291,7 @@ def _surface_deform_seconds(scene, prev, t0, t1) -> float:
 
     if scene.field is None:
         return 0.0
-    surf = prev.topology_cache("surface_vertices",
-                               lambda m: np.unique(np.asarray(m.surface_faces).reshape(-1)))
-    p = np.array(prev.points[surf], copy=True)
+    p = np.array(prev.surface_points, copy=True)
     t_start = time.perf_counter()
     fields.advect(scene.field, p, t0, t1)
     return time.perf_counter() - t_start

@@ -83,7 +83,7 @@ class Camera:
 
     @classmethod
     def framing(cls, points, direction=(0.0, 0.0, -1.0), *, up=(0.0, 1.0, 0.0), fov_deg=30.0,
-                width=512, height=512, fill=1.0) -> "Camera":
+                width=512, height=512, fill=1.0, inside=None) -> "Camera":
         """A camera looking along ``direction`` whose view the points' bounding box fills.
 
         Parameters
@@ -94,6 +94,18 @@ class Camera:
         fill : float
             How much of the view the points span: 1.0 puts the outermost point on the image
             border, larger values zoom in (cropping the points), smaller ones leave a margin.
+        inside : TetMesh or (2, 3) float64, optional
+            Keep the eye inside this mesh's domain (or this box), where every ray origin of the
+            tet walk must be: when the framing distance would put the eye outside, the eye
+            moves in along the view direction (1% of the box's diagonal inside it, and inside
+            a tet of a deformed mesh, whose domain is not its bounding box) and the field of
+            view widens (up to 170 degrees) so that the points still fill it.
+
+        Raises
+        ------
+        ValueError
+            The points are empty or not finite, ``up`` is parallel to ``direction``, or the
+            eye cannot be inside ``inside`` in front of the points.
         """
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         d = _vec3(direction, "direction")
@@ -116,6 +128,9 @@ class Camera:
         # |x_i| <= tan_x (dist + depth_i) and likewise for y
         need = np.maximum(np.abs(rel @ right) / tan_x, np.abs(rel @ upv) / tan_y) - depth
         dist = max(float(need.max()), float((-depth).max()) * (1 + 1e-9) + 1e-12)
+        if inside is not None:
+            dist, fov_deg = _fit_inside(inside, center, d, dist, rel, depth, right, upv,
+                                        float(fill), width / height, fov_deg)
         eye = center - dist * d
         return cls(eye, center, up=upv, fov_deg=fov_deg, width=width, height=height)
 
@@ -199,3 +214,51 @@ class Camera:
         out = np.stack([row, col], axis=1)
         out[z <= 0] = np.nan
         return out
+
+
+def _fit_inside(inside, center, d, dist, rel, depth, right, upv, fill, aspect, fov_deg):
+    """(eye distance, vertical fov in degrees) for :meth:`Camera.framing` with the eye kept
+    1% of the box's diagonal inside ``inside`` (a TetMesh's point bounds or a (2, 3) box)."""
+    box = inside.bounds if hasattr(inside, "bounds") else inside
+    lo, hi = np.asarray(box, dtype=np.float64).reshape(2, 3)
+    margin = 0.01 * float(np.linalg.norm(hi - lo))
+    lo, hi = lo + margin, hi - margin
+    if not ((center > lo).all() and (center < hi).all()):
+        raise ValueError(f"the points' centre {center.tolist()} lies outside the box "
+                         f"{[lo.tolist(), hi.tolist()]} the eye must stay in; frame points "
+                         "inside the mesh's domain")
+    # the largest s with center - s d inside the box (slab by slab)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_lo = np.where(d != 0, (center - lo) / d, np.inf)
+        t_hi = np.where(d != 0, (center - hi) / d, np.inf)
+    s_max = float(np.min(np.where(d > 0, t_lo, np.where(d < 0, t_hi, np.inf))))
+    front = float((-depth).max()) * (1 + 1e-9)
+    s = min(dist, s_max)
+    if hasattr(inside, "tets"):
+        # a deformed domain is not its bounding box: move in until the eye is in a tet
+        from ..accel.locate import locate
+
+        while s > front:
+            try:
+                locate(inside, center - s * d)
+                break
+            except ValueError:
+                s = front + 0.9 * (s - front)
+                if s - front <= 1e-9 * dist:
+                    s = front
+    if s <= front:
+        raise ValueError("the eye cannot stay inside the domain in front of every point; "
+                         "build the mesh with a larger domain (tetrahedralize(..., include=...)) "
+                         "or frame fewer points")
+    if s >= dist:
+        return dist, fov_deg
+    return s, _fov_of(rel, depth, right, upv, s, fill, aspect)
+
+
+def _fov_of(rel, depth, right, upv, dist, fill, aspect):
+    """The vertical fov (degrees) at which the points, seen from ``dist`` in front of their
+    centre, fill the view by ``fill``."""
+    z = dist + depth
+    tan_y = float(np.max(np.maximum(np.abs(rel @ upv) / z, np.abs(rel @ right) / z / aspect)))
+    tan_y = max(tan_y, 1e-12) / fill
+    return float(min(np.degrees(2.0 * np.arctan(tan_y)), 170.0))
