@@ -14,6 +14,7 @@ stopped and finished frames are never redone.
 """
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from dataclasses import dataclass
@@ -363,7 +364,8 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     stop_after : int, optional
         Render at most this many new frames in this call (a later call continues).
     threads : int, optional
-        numba threads for the run (default: numba's setting, the cores).  Warp's CPU queries
+        numba threads for the run (default: the environment variable ``DEFORMTET_THREADS``,
+        else numba's setting, the cores).  Warp's CPU queries
         run on one thread whatever this says, and Embree's build uses its own (TBB) threads:
         for one-thread comparisons pin the process too (``taskset -c 0``).
 
@@ -377,6 +379,12 @@ def animate(scene: Scene, out, *, frames: int | None = None, size: int | None = 
     times = scene.times()
     out = Path(out)
     names = choose_baselines(baselines, embree)
+    if threads is None and os.environ.get("DEFORMTET_THREADS"):
+        try:
+            threads = int(os.environ["DEFORMTET_THREADS"])
+        except ValueError:
+            raise InputError(f"DEFORMTET_THREADS must be a whole number, got "
+                             f"{os.environ['DEFORMTET_THREADS']!r}") from None
     if threads is not None:
         if int(threads) < 1 or int(threads) > numba.config.NUMBA_NUM_THREADS:
             raise InputError(f"threads must be in 1..{numba.config.NUMBA_NUM_THREADS} (the "

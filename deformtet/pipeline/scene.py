@@ -200,16 +200,31 @@ def load_scene_script(path) -> Scene:
     path = Path(path)
     if not path.exists():
         raise InputError(f"scene script {str(path)!r} does not exist")
+    if not path.is_file() or path.suffix != ".py":
+        raise InputError(f"{str(path)!r} is not a scene script: give a .py file that defines "
+                         "scene() returning a deformtet.Scene")
     mod_name = f"_deformtet_scene_{path.stem}"
     spec = importlib.util.spec_from_file_location(mod_name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[mod_name] = module
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except SyntaxError as exc:
+        raise InputError(f"{path.name} has a syntax error at line {exc.lineno}: {exc.msg}; "
+                         "fix the script") from None
+    except Exception as exc:  # noqa: BLE001 - any failure of the user's script, named
+        raise InputError(f"{path.name} failed while being imported: {type(exc).__name__}: "
+                         f"{exc}") from exc
     fn: Callable | None = getattr(module, "scene", None)
     if fn is None:
         raise InputError(f"{path.name} defines no scene() function; a scene script must define "
                          "scene() returning a deformtet.Scene")
-    sc = fn()
+    try:
+        sc = fn()
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a failure inside the user's scene(), named
+        raise InputError(f"{path.name}: scene() raised {type(exc).__name__}: {exc}") from exc
     if not isinstance(sc, Scene):
         raise InputError(f"{path.name}: scene() returned a {type(sc).__name__}, not a "
                          "deformtet.Scene")
