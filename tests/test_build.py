@@ -232,3 +232,15 @@ def test_a_cache_that_cannot_be_written_warns_and_the_mesh_still_comes_back(tmp_
             os.environ["DEFORMTET_CACHE"] = old
     assert dt.TetMesh.load(out).n_tets == mesh.n_tets
     assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]  # no temp file left
+
+
+def test_messages_say_what_is_wrong_with_the_input(tmp_path):
+    """(vertices, faces) as plain lists is a surface, not a list of two; a duplicate triangle
+    given to tetgen is named as such (it used to be called 'open or inconsistently oriented')."""
+    box = trimesh.creation.box()
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    mesh = dt.tetrahedralize((v.tolist(), f.tolist()), backend="tetgen", cache_dir=tmp_path)
+    assert len(mesh.surface_faces) == len(f)
+    with pytest.raises(dt.InputError, match="1 duplicate triangle"):
+        dt.tetrahedralize((v, np.vstack([f, f[:1]])), backend="tetgen", repair=False,
+                          cache_dir=tmp_path)

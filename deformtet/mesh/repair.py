@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .surfaces import (DEGENERATE_AREA_REL, InputError, Surface, _edge_closed, load_surface,
-                       load_surfaces)
+from .surfaces import (DEGENERATE_AREA_REL, _edge_closed, InputError, is_pair, load_surface,
+                       load_surfaces, Surface)
 
 
 def _repair_surface(s: Surface) -> tuple[Surface, dict]:
@@ -60,7 +60,8 @@ def prepare_surfaces(surfaces, *, repair: bool):
     """
     import trimesh
 
-    if isinstance(surfaces, (str, trimesh.Trimesh, Surface)) or hasattr(surfaces, "__fspath__") or isinstance(surfaces, tuple) and len(surfaces) == 2 and hasattr(surfaces[0], "shape"):
+    if (isinstance(surfaces, (str, trimesh.Trimesh, Surface)) or hasattr(surfaces, "__fspath__")
+            or is_pair(surfaces)):
         items = [surfaces]
     else:
         items = list(surfaces)

@@ -182,13 +182,24 @@ def remove_degenerate(vertices: np.ndarray, faces: np.ndarray):
     return vertices, faces[np.sort(first)]
 
 
+def is_pair(obj) -> bool:
+    """Whether obj is one (vertices, faces) surface: a 2-tuple (or 2-list) of an (n, 3) and an
+    (m, 3) array-like (numpy arrays or nested lists), rather than a list of two surfaces."""
+    if not isinstance(obj, (tuple, list)) or len(obj) != 2:
+        return False
+    try:
+        a, b = (np.asarray(x) for x in obj)
+    except (ValueError, TypeError):  # ragged: not two arrays
+        return False
+    return (a.ndim == 2 and a.shape[1:] == (3,) and a.dtype.kind in "fiu"
+            and b.ndim == 2 and b.dtype.kind in "iu")
+
+
 def load_surfaces(surfaces) -> list[Surface]:
     """Load one surface or a list of them (see :func:`load_surface`)."""
     import trimesh
 
-    if isinstance(surfaces, (str, Path, trimesh.Trimesh, Surface)):
-        surfaces = [surfaces]
-    elif isinstance(surfaces, tuple) and len(surfaces) == 2 and hasattr(surfaces[0], "shape"):
+    if isinstance(surfaces, (str, Path, trimesh.Trimesh, Surface)) or is_pair(surfaces):
         surfaces = [surfaces]
     out = []
     for s in surfaces:

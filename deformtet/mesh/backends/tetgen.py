@@ -60,6 +60,11 @@ def build_tetgen(surfaces, domain, options, isolate, progress):
         switches = f"pq{minratio:g}/{mindihedral:g}YQ" if quality else "pYQ"
     for s in surfaces:
         if not s.closed:
+            n_dup = len(s.faces) - len(np.unique(np.sort(s.faces, axis=1), axis=0))
+            if n_dup:
+                raise InputError(f"surface {s.name!r} has {n_dup} duplicate triangle(s) (the "
+                                 "same three vertices twice); remove them, or use "
+                                 "backend='auto', which repairs them")
             raise InputError(f"surface {s.name!r} is open or inconsistently oriented; the tetgen "
                              "backend needs closed surfaces to label inside and outside. Use "
                              "backend='ftetwild' (or 'auto'), which accepts open surfaces")
