@@ -147,7 +147,7 @@ def test_camera_outside_the_domain_is_refused_before_output(tmp_path):
         _check_camera_inside(mesh, sc, sc.times())
 
 
-def test_view_screenshot_off_screen(tmp_path):
+def test_view_screenshot_off_screen(tmp_path, capfd):
     pytest.importorskip("pyvista")
     from deformtet.pipeline.cli import main
 
@@ -155,6 +155,7 @@ def test_view_screenshot_off_screen(tmp_path):
     mesh = dt.tetrahedralize("elephant.off", backend="tetgen")
     mesh.save(tmp_path / "m.npz")
     assert main(["view", str(tmp_path / "m.npz"), "--screenshot", str(png)]) == 0
+    assert "X server" not in capfd.readouterr().err  # no display warning off-screen
     import imageio.v3 as iio
 
     img = iio.imread(png)

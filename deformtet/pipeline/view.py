@@ -72,6 +72,8 @@ def show(mesh, points=None, *, clip: str = "x", clip_at: float = 0.5, color_by: 
                 (pts[mesh.tets] < shi + 0.15 * (shi - slo))).all(axis=(1, 2))
         keep &= near
     off = screenshot is not None
+    if off:  # off-screen: VTK's "bad X server connection" warning says nothing useful here
+        _quiet_vtk()
     pl = pv.Plotter(off_screen=off, window_size=window_size)
     inner = keep & (mesh.labels > 0)
     outer = keep & (mesh.labels == 0)
@@ -98,3 +100,13 @@ def show(mesh, points=None, *, clip: str = "x", clip_at: float = 0.5, color_by: 
         return img
     pl.show()
     return None
+
+
+def _quiet_vtk():
+    """Only VTK errors on stderr (off-screen rendering without a display logs a warning)."""
+    try:
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)
+    except ImportError:  # pragma: no cover - a VTK build without the logger
+        pass
