@@ -192,10 +192,10 @@ def spy_warm_up(self, *a, **k):
     seen["base"] = compiled()
 
 
-def spy_save_state(path, points, next_frame):
+def spy_save_state(path, mesh, next_frame, **kw):
     now = compiled()
     seen["new"][next_frame - 1] = sorted(k for k, n in now.items() if n > seen["base"].get(k, 0))
-    save_state(path, points, next_frame)
+    save_state(path, mesh, next_frame, **kw)
 
 
 an._Methods.warm_up, an.save_state = spy_warm_up, spy_save_state
@@ -279,3 +279,29 @@ def test_a_bad_scene_is_refused_before_anything_is_written(tmp_path, bad, match)
     with pytest.raises(dt.InputError, match=match):
         animate(scene, tmp_path / "out", progress=False, gif=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_run_interrupted_after_a_rebuild_resumes_on_the_rebuilt_mesh(tmp_path):
+    """Under policy 'rebuild' the mesh is replaced mid-run; the resume state keeps the rebuilt
+    mesh, so a re-run keeps the finished frames (it used to start over: the rebuilt points
+    no longer matched the rest mesh) and ends with the frames of an uninterrupted run."""
+    import imageio.v3 as iio
+
+    scene = dt.Scene(name="rebuild_twist", surfaces=["elephant.off"],
+                     field=fields.Twist(axis=(0, 1, 0), radius=0.8, strength=5.0).modulated(
+                         fields.TimeReversal(period=1.0)),
+                     camera=((0.4, 0.3, 1.2), (0.0, 0.0, 0.0)), frames=20, width=24,
+                     height=24, build={"backend": "tetgen"}, policy="rebuild")
+    whole = animate(scene, tmp_path / "whole", progress=False, gif=False, baselines=False)
+    first = next(r["frame"] for r in whole.report["frames"] if r["rebuilds"] > 0)
+    assert first < 18
+    out = tmp_path / "cut"
+    part = animate(scene, out, progress=False, gif=False, baselines=False,
+                   stop_after=first + 2)
+    assert part.rendered == list(range(first + 2))
+    rest = animate(scene, out, progress=False, gif=False, baselines=False)
+    assert rest.rendered == list(range(first + 2, 20))
+    assert rest.report["totals"]["rebuilds"] == whole.report["totals"]["rebuilds"]
+    for i in (first + 2, 19):
+        assert np.array_equal(iio.imread(out / "frames" / f"tet_{i:04d}.png"),
+                              iio.imread(tmp_path / "whole" / "frames" / f"tet_{i:04d}.png"))

@@ -111,7 +111,7 @@ def agreement(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _resume(out: Path, scene, mesh, domain, times, precision, ropts):
-    """(start frame, points at it, finished records) from a previous run's report and state in
+    """(start frame, the mesh at it, finished records) from a previous run's report and state in
     ``out``, when they belong to this scene, mesh and options; else a fresh start.  A report or
     state that cannot be read is ignored with a warning naming it; the frames of a run of
     another scene or other options in ``out`` are removed, with a warning, so that the folder
@@ -137,15 +137,19 @@ def _resume(out: Path, scene, mesh, domain, times, precision, ropts):
                           "images are removed)", stacklevel=3)
             for f in stale:
                 f.unlink(missing_ok=True)
-    start_frame, points = 0, mesh.points
+    start_frame, cur = 0, mesh
     state = load_state(out / _STATE) if old else None
-    if state is not None and len(state[0]) == mesh.n_points:
-        points, start_frame = state
+    if state is not None:
+        points, nxt, rebuilt = state
+        if rebuilt is not None:  # the policy had replaced the mesh: continue on that one
+            start_frame, cur = nxt, rebuilt
+        elif len(points) == mesh.n_points:
+            start_frame, cur = nxt, mesh.with_points(points)
     start_frame = min(start_frame, max(old.keys(), default=-1) + 1)
     records = [old[i] for i in range(start_frame) if i in old]
     if len(records) != start_frame:  # report and state disagree: start over
-        return 0, mesh.points, []
-    return start_frame, points, records
+        return 0, mesh, []
+    return start_frame, cur, records
 
 
 #: The baselines an animation can time beside the tets (``--baselines``), with their report
@@ -417,8 +421,10 @@ def _run(scene, out, mesh, domain, times, pol, names, precision, progress, stop_
     frames_dir.mkdir(parents=True, exist_ok=True)
 
     ropts = {"baselines": names, "threads": numba.get_num_threads()}
-    start_frame, points, records = _resume(out, scene, mesh, domain, times, precision, ropts)
-    cur = mesh.with_points(points)
+    start_frame, cur, records = _resume(out, scene, mesh, domain, times, precision, ropts)
+    saved_tets = cur.tets if cur.tets is not mesh.tets else None  # a resumed rebuilt mesh
+    if records:  # the policy's count goes on from the finished frames'
+        pol.n_rebuilds = int(records[-1].get("rebuilds") or 0)
     methods = _Methods(cur, precision, names)
     methods.warm_up(cur, scene, times)  # numba compilation is excluded from the timings
     rendered = []
@@ -441,7 +447,8 @@ def _run(scene, out, mesh, domain, times, pol, names, precision, progress, stop_
         records.append(rec)
         rendered.append(i)
         # state first, then the report that names the frame finished
-        save_state(out / _STATE, cur.points, i + 1)
+        save_state(out / _STATE, cur, i + 1, rest=mesh, mesh_saved=cur.tets is saved_tets)
+        saved_tets = cur.tets
         write_json(out / "report.json",
                    build_report(scene, mesh, domain, records, len(times), precision, **ropts))
         if bar is not None:

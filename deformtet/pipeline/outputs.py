@@ -107,24 +107,46 @@ def _json_default(o):
     return str(o)
 
 
-def save_state(path: Path, points, next_frame: int) -> None:
+def save_state(path: Path, mesh, next_frame: int, rest=None, mesh_saved=False) -> None:
+    """The state an interrupted run resumes from: the current points and the next frame; when
+    the inversion policy rebuilt the mesh (``mesh`` is not a frame of ``rest``), the rebuilt
+    mesh too, beside it (``<name>.mesh.npz``), unless ``mesh_saved`` says this topology was
+    saved there already."""
+    rebuilt = rest is not None and mesh.tets is not rest.tets
+    if rebuilt and not mesh_saved:
+        mesh.save(_state_mesh(path))
     tmp = temp_name(path)
     try:
-        np.savez(tmp, points=points, next_frame=np.array(next_frame),
-                 n_points=np.array(len(points)))
+        np.savez(tmp, points=mesh.points, next_frame=np.array(next_frame),
+                 n_points=np.array(len(mesh.points)), rebuilt=np.array(rebuilt))
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+    if not rebuilt:
+        _state_mesh(path).unlink(missing_ok=True)
+
+
+def _state_mesh(path: Path) -> Path:
+    return path.with_name(path.stem + ".mesh.npz")
 
 
 def load_state(path: Path):
-    """(points, next frame) of a run's state file, or None when it is absent or unreadable (a
-    truncated or foreign file is reported by a warning naming it, and ignored)."""
+    """(points, next frame, rebuilt mesh or None) of a run's state file, or None when it is
+    absent or unreadable (a truncated or foreign file is reported by a warning naming it, and
+    ignored)."""
     if not path.exists():
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            return np.asarray(z["points"], dtype=np.float64), int(z["next_frame"])
+            points = np.asarray(z["points"], dtype=np.float64)
+            nxt = int(z["next_frame"])
+            rebuilt = bool(z["rebuilt"]) if "rebuilt" in z.files else False
+        mesh = None
+        if rebuilt:
+            from ..mesh.tetmesh import TetMesh
+
+            mesh = TetMesh.load(_state_mesh(path)).with_points(points)
+        return points, nxt, mesh
     except Exception as exc:  # noqa: BLE001 - zip, key or value errors: not a state file
         warnings.warn(f"ignoring the unreadable resume state {path} ({type(exc).__name__}: "
                       f"{exc}); the animation starts from frame 0", stacklevel=3)
