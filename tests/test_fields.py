@@ -399,6 +399,8 @@ def test_solid_sphere_ramp_holds_the_inside_fixed():
     lambda: fields.Rotation().retimed(0.0),
     lambda: fields.Rotation().modulated(2.0),
     lambda: fields.Rotation() * np.ones(3),
+    lambda: fields.Twist(strength=float("nan")),
+    lambda: fields.Twist() * float("inf"),
 ])
 def test_bad_input_raises_value_error(make):
     with pytest.raises((ValueError, TypeError)):
