@@ -10,13 +10,14 @@ from pathlib import Path
 from .common import check_level, markdown_table, write_table
 
 #: the parts, in the order they run (the cheapest first, so a quick run fails fast)
-PARTS = ("extremes", "integration", "tetra", "local")
+PARTS = ("extremes", "integration", "tetra", "local", "refit")
 
 _TITLES = {
     "tetra": "Tetrahedralization settings, walk precision and the weight heuristic",
     "local": "Local against global complexity (teapot in a stadium)",
     "integration": "Time integration",
     "extremes": "Numerical stability at the extremes",
+    "refit": "Deforming meshes: the tet walk against refit and rebuilt BVHs",
 }
 
 
