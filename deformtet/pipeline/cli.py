@@ -131,6 +131,8 @@ def _cmd_bench(args) -> int:
                                              "full": ""}[level]
         if args.out:
             cmd += f" --out {args.out}"
+        if args.parts:
+            cmd += " --parts " + " ".join(args.parts)
         res = run_study(level, out, parts=args.parts or PARTS, command=cmd)
         print(f"report: {res['report']} ({res['total_seconds'] / 60:.1f} min)")
         return 0
