@@ -305,3 +305,19 @@ def test_a_run_interrupted_after_a_rebuild_resumes_on_the_rebuilt_mesh(tmp_path)
     for i in (first + 2, 19):
         assert np.array_equal(iio.imread(out / "frames" / f"tet_{i:04d}.png"),
                               iio.imread(tmp_path / "whole" / "frames" / f"tet_{i:04d}.png"))
+
+
+def test_a_rebuild_that_changes_the_surface_says_so(monkeypatch):
+    """Policy 'rebuild' with backend 'auto' falls back to fTetWild where TetGen refuses the
+    deformed surface, and fTetWild remeshes it (a 53k-triangle model came back with 4k): the
+    frames from then on show another surface, which must not pass silently."""
+    import deformtet.mesh.build as build
+    from deformtet.pipeline.animate import _rebuild_fn
+
+    elephant = dt.tetrahedralize("elephant.off", backend="tetgen")
+    other = dt.tetrahedralize("knot.off", backend="tetgen")
+    monkeypatch.setattr(build, "tetrahedralize", lambda *a, **k: other)
+    scene = dt.Scene(name="s", surfaces=["elephant.off"], field=None,
+                     camera=((0.0, 0.0, 1.2), (0.0, 0.0, 0.0)))
+    with pytest.warns(UserWarning, match="changed the surface from 5,558 to 4,160 triangles"):
+        assert _rebuild_fn(scene)(elephant, 0.5) is other

@@ -513,8 +513,18 @@ def _rebuild_fn(scene):
         surf = mesh.surface()
         lo, hi = mesh.points.min(axis=0), mesh.points.max(axis=0)
         pad = 1e-9 * np.linalg.norm(hi - lo)
-        return tetrahedralize((np.asarray(surf.vertices), np.asarray(surf.faces)),
-                              domain=np.stack([lo - pad, hi + pad]), **scene.build)
+        new = tetrahedralize((np.asarray(surf.vertices), np.asarray(surf.faces)),
+                             domain=np.stack([lo - pad, hi + pad]), **scene.build)
+        if len(new.surface_faces) != len(mesh.surface_faces):
+            # an approximate backend (fTetWild, after TetGen refused the deformed surface)
+            # remeshed the surface: the frames from here on show another surface
+            warnings.warn(
+                f"scene {scene.name!r}: the rebuild at t={t:.4g} used {new.stats.get('backend')}"
+                f" ({new.stats.get('backend_reason', '')}), which changed the surface from "
+                f"{len(mesh.surface_faces):,} to {len(new.surface_faces):,} triangles; the "
+                "frames from here on show that surface. build={'backend': 'tetgen'} keeps it "
+                "exact (and stops where TetGen refuses)", stacklevel=2)
+        return new
     return rebuild
 
 
