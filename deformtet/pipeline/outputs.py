@@ -235,35 +235,62 @@ def build_report(scene, mesh, domain, records, n_frames, precision, *, baselines
 
 
 def plot_times(report: dict, path: Path) -> None:
-    """Stacked per-frame time by stage for each method (PNG)."""
+    """Per-frame time of each method (left: the whole frame, frame by frame) and the median
+    frame split by stage (right: stacked bars), as a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401 - the axis formatters
 
     fr = report["frames"]
     if not fr:
         return
     x = np.array([r["frame"] for r in fr])
     names = [n for n in REPORT_BASELINES if n in report["options"].get("baselines", [])]
-    fig, ax = plt.subplots(figsize=(9, 4), dpi=100)
-    w = 0.8 / (1 + len(names))
-    off0 = -0.4 + w / 2
-    _stack(ax, x + off0, w, fr, [("deform_s", "tets: deform", "#4c72b0"),
-                                 ("validate_s", "tets: validate", "#55a868"),
-                                 ("tet_render_s", "tets: walk render", "#c44e52")])
-    colours = {"kd": ("#8172b2", "#ccb974"), "embree": ("#64b5cd", "#8c8c8c"),
-               "warp": ("#dd8452", "#937860")}
-    for k, name in enumerate(names):
+    colours = {"tets": "#c44e52", "kd": "#8172b2", "embree": "#64b5cd", "warp": "#dd8452"}
+    methods = [("tets", "tets", [("deform_s", "deform"), ("validate_s", "validate"),
+                                 ("tet_render_s", "render")])]
+    for name in names:
         label, upd, ren, _ = REPORT_BASELINES[name]
-        c = colours[name]
-        _stack(ax, x + off0 + (k + 1) * w, w, fr,
-               [("surface_deform_s", "baselines: deform the surface" if k == 0 else None,
-                 "#b0b0b0"), (upd, f"{label}: update", c[0]), (ren, f"{label}: render", c[1])])
+        methods.append((name, label, [("surface_deform_s", "deform surface"),
+                                      (upd, "refit" if name == "warp" else "rebuild"),
+                                      (ren, "render")]))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4), dpi=100,
+                                 gridspec_kw={"width_ratios": [2.2, 1]})
+    for key, label, stages in methods:
+        total = np.array([sum(r.get(k) or 0.0 for k, _ in stages) for r in fr]) * 1e3
+        ax.plot(x, total, color=colours[key], lw=1.2, marker="." if len(x) < 30 else None,
+                label=label)
+    ax.set_yscale("log")
     ax.set_xlabel("frame")
-    ax.set_ylabel("time per frame (ms)")
-    ax.set_title(f"{report['scene']}: time to image per frame")
-    ax.legend(fontsize=7, ncol=3)
+    ax.set_ylabel("time per frame (ms, log scale)")
+    ax.set_title("every frame")
+    ax.legend(fontsize=8)
+    ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    shades = (0.45, 0.7, 1.0)
+    med = [[1e3 * float(np.median([r.get(k) or 0.0 for r in fr])) for k, _ in st]
+           for _, _, st in methods]
+    top = max(sum(m) for m in med) or 1.0
+    for i, (key, label, stages) in enumerate(methods):
+        bottom = 0.0
+        for j, (k, stage) in enumerate(stages):
+            v = med[i][j]
+            bx.bar(i, v, 0.7, bottom=bottom, color=colours[key], alpha=shades[j],
+                   edgecolor="white")
+            if v > 0.08 * top:
+                bx.text(i, bottom + v / 2, f"{stage}\n{v:.1f}", ha="center", va="center",
+                        fontsize=6)
+            bottom += v
+        bx.text(i, bottom, f"{bottom:.1f} ms", ha="center", va="bottom", fontsize=7)
+    bx.set_xticks(range(len(methods)), [m[1] for m in methods], fontsize=7, rotation=15)
+    bx.set_ylabel("median frame (ms)")
+    bx.set_title("median frame by stage")
+    opts = report["options"]
+    fig.suptitle(f"{report['scene']}: time to image per frame ({opts['width']}x{opts['height']}, "
+                 f"{opts.get('threads')} numba threads)", fontsize=10)
     fig.tight_layout()
     tmp = temp_name(path)
     try:
@@ -272,15 +299,6 @@ def plot_times(report: dict, path: Path) -> None:
     finally:
         plt.close(fig)
         tmp.unlink(missing_ok=True)
-
-
-def _stack(ax, x, w, frames, stages):
-    """One stacked bar per frame: stages (report key, legend label or None, colour)."""
-    bottom = np.zeros(len(frames))
-    for key, label, colour in stages:
-        v = np.array([r.get(key) or 0.0 for r in frames]) * 1e3
-        ax.bar(x, v, w, bottom=bottom, label=label, color=colour)
-        bottom += v
 
 
 def write_movie(frames_dir: Path, out: Path, n_frames: int, fps: int = 20) -> None:
