@@ -108,10 +108,18 @@ def _soup_variants():
 @pytest.mark.parametrize("name", list(_soup_variants()))
 def test_dirty_variants_are_repaired(name, tmp_path):
     v, f = _soup_variants()[name]
-    m = dt.tetrahedralize((v, f), cache_dir=tmp_path, **FAST)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        m = dt.tetrahedralize((v, f), cache_dir=tmp_path, **FAST)
     base = trimesh.creation.icosphere(subdivisions=2)
     _valid(m, [load_surface(base)])
     assert m.stats["repairs"] or name == "duplicated"  # duplicates merge on load
+    # a change of the input is never silent: each repair is named in a warning
+    said = " ".join(str(w.message) for w in caught if "were repaired" in str(w.message))
+    for what in m.stats["repairs"].get("mesh", {}):
+        assert what.replace("_", " ") in said, (what, said)
     if dt.has_tetgen():
         assert m.stats["backend"] == "tetgen", m.stats["backend_reason"]
 
@@ -157,8 +165,9 @@ def test_ftetwild_pre_decimation(tmp_path):
     """An input above max_triangles is quadric-decimated before fTetWild, and the error
     against the ORIGINAL input is measured and stays near the envelope."""
     sph = trimesh.creation.icosphere(subdivisions=4)  # 5120 triangles
-    m = dt.tetrahedralize(sph, backend="ftetwild", cache_dir=tmp_path, max_triangles=1500,
-                          **FAST)
+    with pytest.warns(UserWarning, match="decimated from 5,120 to"):
+        m = dt.tetrahedralize(sph, backend="ftetwild", cache_dir=tmp_path, max_triangles=1500,
+                              **FAST)
     assert m.stats["decimated_from"] == 5120
     assert 1000 <= m.stats["decimated_to"] <= 1600
     check_orientation(m)

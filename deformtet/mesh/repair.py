@@ -7,6 +7,8 @@ surface in ``stats["repairs"]``; with ``repair=False`` the surfaces are only loa
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .surfaces import (DEGENERATE_AREA_REL, _edge_closed, InputError, is_pair, load_surface,
@@ -78,4 +80,12 @@ def prepare_surfaces(surfaces, *, repair: bool):
         if rep:
             repairs[s.name] = rep
         out.append(s)
+    if repairs:  # the mesh will not be of the input exactly: say what changed
+        what = "; ".join(f"{name}: " + ", ".join(f"{k.replace('_', ' ')} ({v})" if v is not True
+                                                    else k.replace("_", " ")
+                                                    for k, v in rep.items())
+                         for name, rep in repairs.items())
+        warnings.warn(f"the input surfaces were repaired before the build ({what}); pass "
+                      "repair=False to build them as given (backend='tetgen' then refuses "
+                      "what it cannot take)", stacklevel=3)
     return out, repairs

@@ -11,6 +11,8 @@ boundary to the input is measured and reported. Large inputs are decimated first
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..domain import plc
@@ -129,6 +131,12 @@ def build_ftetwild(surfaces, domain, options, isolate, progress):
     original = surfaces
     max_tri = {**FTETWILD_DEFAULTS, **options}.get("max_triangles")
     surfaces, decimation = decimate_surfaces(surfaces, max_tri)
+    if decimation:  # fTetWild meshes a simplified surface: not the input exactly, say so
+        warnings.warn(f"the surfaces were decimated from {decimation['decimated_from']:,} to "
+                      f"{decimation['decimated_to']:,} triangles before fTetWild (which is only "
+                      "practical on small inputs); the error against the input is in "
+                      "stats['surface_error']. Pass max_triangles=None to mesh the full input, "
+                      "or give clean closed surfaces for TetGen's exact path", stacklevel=4)
     verts, faces, _ids, _ = plc(surfaces, domain)
     kw = ftetwild_kwargs(surfaces, domain, options)
     out = _isolate.run_backend("ftetwild", verts, faces, kw, isolate, progress, "ftetwild build")
